@@ -1,0 +1,1 @@
+"""Gradient-based calibration of DEM micro-parameters against lab macro properties (to come)."""

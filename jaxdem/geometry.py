@@ -1,0 +1,89 @@
+"""Pair geometry: what every force law sees of two bodies in contact.
+
+Conventions (shared by all laws, see ``jaxdem.laws.base``):
+
+* A pair is (i, j). ``normal`` is the unit vector from body i to body j.
+* ``overlap`` = R_i + R_j - distance, positive when the spheres overlap.
+* ``du`` is the increment over one step of the displacement of the contact point
+  of j relative to that of i, rotations included:
+  ``du = dt * [(v_j + w_j x (c - x_j)) - (v_i + w_i x (c - x_i))]``.
+  Hence ``du . normal > 0`` when the pair opens.
+* ``dtheta = dt * (w_j - w_i)`` is the relative rotation increment.
+* Forces and moments returned by a law act on body j; body i gets the opposite.
+
+For a sphere-wall pair, body i is the wall (zero velocity except its own
+translation), ``r_min = R`` and ``length = R`` (SPEC 6.1: L = R for a wall).
+"""
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from jaxdem._pytree import pytree_dataclass
+
+
+@pytree_dataclass
+class PairGeometry:
+    """Geometry of P pairs (padded slots have ``valid`` False).
+
+    Fields (shape, SI units):
+      i, j:          (P,) int32    body indices (meaningful only where valid)
+      valid:         (P,) bool     slot holds a real pair
+      normal:        (P, 3)        unit normal from i to j (a safe unit vector in padded slots)
+      distance:      (P,) m        centre distance (or sphere-wall distance)
+      overlap:       (P,) m        R_i + R_j - distance (positive in contact)
+      contact_point: (P, 3) m      point where forces act
+      r_min:         (P,) m        min(R_i, R_j) (sphere radius for a wall)
+      length:        (P,) m        R_i + R_j (R for a wall), the L of k = A E / L
+      du:            (P, 3) m      relative displacement increment of the contact point (j minus i)
+      dtheta:        (P, 3) rad    relative rotation increment (j minus i)
+    """
+
+    i: jnp.ndarray
+    j: jnp.ndarray
+    valid: jnp.ndarray
+    normal: jnp.ndarray
+    distance: jnp.ndarray
+    overlap: jnp.ndarray
+    contact_point: jnp.ndarray
+    r_min: jnp.ndarray
+    length: jnp.ndarray
+    du: jnp.ndarray
+    dtheta: jnp.ndarray
+
+
+def safe_norm(v: jnp.ndarray, axis: int = -1, eps: float = 1e-30) -> jnp.ndarray:
+    """Euclidean norm whose gradient is finite (zero) at v = 0."""
+    sq = jnp.sum(v * v, axis=axis)
+    safe = jnp.where(sq > eps, sq, 1.0)
+    return jnp.where(sq > eps, jnp.sqrt(safe), 0.0)
+
+
+def of_pairs(pos, vel, omega, radius, i, j, valid, dt) -> PairGeometry:
+    """Geometry of sphere-sphere pairs (i, j).
+
+    Args:
+      pos, vel, omega: (N, 3) positions (m), velocities (m/s), angular velocities (rad/s).
+      radius: (N,) m.
+      i, j, valid: (P,) pair indices and mask.
+      dt: timestep (s).
+    Padded slots get a harmless geometry (far apart, +z normal) so no NaN reaches
+    a gradient.
+    """
+    d = pos[j] - pos[i]
+    dist = safe_norm(d)
+    ok = valid & (dist > 0)
+    safe_dist = jnp.where(ok, dist, 1.0)
+    normal = jnp.where(ok[:, None], d / safe_dist[:, None], jnp.array([0.0, 0.0, 1.0], d.dtype))
+    ri, rj = radius[i], radius[j]
+    overlap = jnp.where(valid, ri + rj - dist, -1.0)
+    # Contact point: middle of the overlap region, on the line of centres.
+    cp = pos[i] + (ri - 0.5 * jnp.maximum(overlap, 0.0))[:, None] * normal
+    vc_i = vel[i] + jnp.cross(omega[i], cp - pos[i])
+    vc_j = vel[j] + jnp.cross(omega[j], cp - pos[j])
+    du = (vc_j - vc_i) * dt
+    dtheta = (omega[j] - omega[i]) * dt
+    return PairGeometry(
+        i=i, j=j, valid=valid, normal=normal, distance=dist, overlap=overlap,
+        contact_point=cp, r_min=jnp.minimum(ri, rj), length=ri + rj,
+        du=jnp.where(valid[:, None], du, 0.0), dtheta=jnp.where(valid[:, None], dtheta, 0.0),
+    )
