@@ -9,6 +9,9 @@ Conventions (shared by all laws, see ``jaxdem.laws.base``):
   ``du = dt * [(v_j + w_j x (c - x_j)) - (v_i + w_i x (c - x_i))]``.
   Hence ``du . normal > 0`` when the pair opens.
 * ``dtheta = dt * (w_j - w_i)`` is the relative rotation increment.
+* ``frame_twist = dt/2 * (w_i + w_j) . normal`` is the spin of the contact frame
+  about the normal over the step; laws pass it to ``rotate_shear`` so stored shear
+  vectors follow a rigid rotation of the pair (``None``: not tracked, taken as 0).
 * Forces and moments returned by a law act on body j; body i gets the opposite.
 
 For a sphere-wall pair, body i is the wall (zero velocity except its own
@@ -36,6 +39,7 @@ class PairGeometry:
       length:        (P,) m        R_i + R_j (R for a wall), the L of k = A E / L
       du:            (P, 3) m      relative displacement increment of the contact point (j minus i)
       dtheta:        (P, 3) rad    relative rotation increment (j minus i)
+      frame_twist:   (P,) rad      frame spin about normal over the step (optional, None = 0)
     """
 
     i: jnp.ndarray
@@ -49,6 +53,7 @@ class PairGeometry:
     length: jnp.ndarray
     du: jnp.ndarray
     dtheta: jnp.ndarray
+    frame_twist: jnp.ndarray | None = None
 
 
 def safe_norm(v: jnp.ndarray, axis: int = -1, eps: float = 1e-30) -> jnp.ndarray:
@@ -82,8 +87,10 @@ def of_pairs(pos, vel, omega, radius, i, j, valid, dt) -> PairGeometry:
     vc_j = vel[j] + jnp.cross(omega[j], cp - pos[j])
     du = (vc_j - vc_i) * dt
     dtheta = (omega[j] - omega[i]) * dt
+    twist = 0.5 * dt * jnp.sum((omega[i] + omega[j]) * normal, axis=-1)
     return PairGeometry(
         i=i, j=j, valid=valid, normal=normal, distance=dist, overlap=overlap,
         contact_point=cp, r_min=jnp.minimum(ri, rj), length=ri + rj,
         du=jnp.where(valid[:, None], du, 0.0), dtheta=jnp.where(valid[:, None], dtheta, 0.0),
+        frame_twist=jnp.where(valid, twist, 0.0),
     )

@@ -5,8 +5,13 @@ A law is a module exposing::
     Params   # a pytree dataclass of its parameters (SI), documented with units
     History  # a pytree dataclass of per-pair history arrays, leading axis P
     def init_history(n_pairs: int, dtype) -> History
-    def forces(geom: PairGeometry, history: History, params: Params) -> tuple[PairForces, History]
+    def forces(geom: PairGeometry, history: History, params: Params, *, step=None) -> tuple[PairForces, History]
     def stiffness(geom: PairGeometry, history: History, params: Params) -> PairStiffness
+
+``step`` is the current step index (int32 scalar); laws that log events (bond
+breaks) require it, the others accept and ignore it, so the step can call every law
+alike. ``init_history`` may take further per-pair data a law needs (the parallel
+bond's per-bond strengths).
 
 ``forces`` is pure: new history out, nothing mutated. It must return exactly zero
 force, moment, energy and stiffness (and unchanged-or-zero history) in slots where
@@ -52,14 +57,32 @@ def zeros_forces(n: int, dtype) -> PairForces:
     )
 
 
-def rotate_shear(vec: jnp.ndarray, normal: jnp.ndarray) -> jnp.ndarray:
+def rotate_shear(vec: jnp.ndarray, normal: jnp.ndarray, twist: jnp.ndarray | None = None) -> jnp.ndarray:
     """Carry a stored shear vector (P, 3) with the contact plane as the normal turns.
 
     Projects out the new normal component and restores the magnitude (YADE ScGeom's
-    approach; exact to first order in the rotation of the normal per step).
+    approach; exact to first order in the rotation of the normal per step), then, if
+    ``twist`` (P,) rad is given, turns the result about the new normal by that angle:
+    the frame's own spin about n over the step, dt/2 (w_i + w_j).n (PFC/YADE "twist"
+    correction), so a rigidly rotating pair keeps its shear force.
+
+    Safe in float32 and float64: the vector is scaled by its largest component before
+    squaring (no underflow of small forces), and a zero vector gives zero with finite
+    (zero) gradients. A vector (almost) along the new normal falls back to the plain
+    projection instead of being blown up.
     """
-    mag = jnp.sqrt(jnp.sum(vec * vec, axis=-1) + 1e-300)
     proj = vec - jnp.sum(vec * normal, axis=-1, keepdims=True) * normal
-    pmag = jnp.sqrt(jnp.sum(proj * proj, axis=-1) + 1e-300)
-    scale = jnp.where(pmag > 0, mag / pmag, 0.0)
-    return proj * scale[..., None]
+    big = jnp.max(jnp.abs(vec), axis=-1, keepdims=True)
+    has = big > 0
+    u = vec / jnp.where(has, big, 1.0)
+    pu = u - jnp.sum(u * normal, axis=-1, keepdims=True) * normal
+    usq = jnp.sum(u * u, axis=-1, keepdims=True)
+    psq = jnp.sum(pu * pu, axis=-1, keepdims=True)
+    ok = has & (psq > jnp.finfo(vec.dtype).eps)
+    scale = jnp.where(ok, jnp.sqrt(jnp.where(ok, usq, 1.0) / jnp.where(ok, psq, 1.0)), 1.0)
+    out = proj * scale
+    if twist is None:
+        return out
+    c, s_ = jnp.cos(twist)[..., None], jnp.sin(twist)[..., None]
+    # Rodrigues about n; out is already in the plane normal to n.
+    return out * c + jnp.cross(normal, out) * s_
