@@ -1,0 +1,229 @@
+"""Sample genesis: PFC's bonded-particle recipe (SPEC 6.5), reproducible from a seed.
+
+1. Radii uniform in [R_min, ratio R_min]; centres uniform at random in the box at about
+   a quarter of the final radii (loose, few overlaps).
+2. Radius expansion in increments inside fixed frictionless walls up to a packing of
+   porosity ``porosity_target``; relax after each increment.
+3. Servo all six walls to a small isotropic stress (1 % of the UCS by default) and
+   remove floaters (fewer than 3 contacts) by enlarging them slightly, relaxing again.
+4. Parallel bonds on every pair with a gap below ``bond_gap`` (m); bond strengths are
+   stored as standard-normal scores so one sample serves any strength mean and spread.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdem import neighbours, walls as walls_mod
+from jaxdem.laws import linear_contact, parallel_bond
+from jaxdem.params import MicroParams
+from jaxdem.run import run
+from jaxdem.state import Particles, make_particles
+from jaxdem.step import Bonds, Model, SimState, init_state
+from jaxdem.timestep import critical_timestep
+
+
+@dataclass(frozen=True)
+class Sample:
+    """A bonded sample, numpy arrays in SI units.
+
+    pos (N, 3) m; radius (N,) m; box_lo, box_hi (3,) m wall positions after genesis;
+    bond_i, bond_j (B,) int32 bonded pairs (i < j); bond_score (B,) standard-normal
+    scores of the bond strengths; seed; report: porosity, coordination number, bonds,
+    floaters, steps, ...
+    """
+
+    pos: np.ndarray
+    radius: np.ndarray
+    box_lo: np.ndarray
+    box_hi: np.ndarray
+    bond_i: np.ndarray
+    bond_j: np.ndarray
+    bond_score: np.ndarray
+    seed: int
+    report: dict = field(default_factory=dict)
+
+    @property
+    def n_particles(self) -> int:
+        return int(self.pos.shape[0])
+
+    @property
+    def n_bonds(self) -> int:
+        return int(self.bond_i.shape[0])
+
+
+def bond_strengths(sample: Sample, params: MicroParams, floor_fraction: float = 0.01):
+    """(B,) per-bond tensile strength = cohesion (Pa): mean + std * score, floored at
+    ``floor_fraction`` x mean so no bond is born broken."""
+    s = params.bond_strength_mean + params.bond_strength_std * sample.bond_score
+    return np.maximum(s, floor_fraction * params.bond_strength_mean)
+
+
+def to_state(
+    sample: Sample, params: MicroParams, dtype=jnp.float64, bonded: bool = True, skin: float | None = None
+) -> SimState:
+    """A SimState of the sample at rest inside fixed walls, bonds installed with zero force."""
+    p = make_particles(sample.pos, sample.radius, params.density, dtype)
+    w = walls_mod.box_walls(sample.box_lo, sample.box_hi, dtype)
+    bonds = None
+    if bonded and sample.n_bonds:
+        st = jnp.asarray(bond_strengths(sample, params), dtype)
+        bonds = Bonds(
+            i=jnp.asarray(sample.bond_i, jnp.int32), j=jnp.asarray(sample.bond_j, jnp.int32),
+            history=parallel_bond.init_history(sample.n_bonds, dtype, st, st),
+        )
+    return init_state(p, w, bonds, skin=skin)
+
+
+def radii_for(n_particles: int | None, d_min: float | None, edge: float, ratio: float, porosity: float, rng):
+    """Radii (N,) m uniform in [R_min, ratio R_min] that fill (1 - porosity) of the cube."""
+    if (n_particles is None) == (d_min is None):
+        raise ValueError("give exactly one of n_particles and d_min")
+    if not ratio >= 1:
+        raise ValueError(f"size ratio D_max/D_min must be >= 1, got {ratio}")
+    if not 0 < porosity < 1:
+        raise ValueError(f"porosity must be in (0, 1), got {porosity}")
+    solid = (1 - porosity) * edge**3
+    # Mean of r^3 for r uniform in [a, ratio a]: a^3 (ratio^4 - 1) / (4 (ratio - 1)) (ratio > 1).
+    m3 = (ratio**4 - 1) / (4 * (ratio - 1)) if ratio > 1 else 1.0
+    if d_min is not None:
+        if not d_min > 0:
+            raise ValueError(f"D_min must be positive, got {d_min} m")
+        a = d_min / 2
+        n_particles = int(round(solid / (4 / 3 * math.pi * a**3 * m3)))
+    if n_particles < 2:
+        raise ValueError(f"need at least 2 particles, got {n_particles}")
+    u = rng.uniform(1.0, ratio, n_particles)
+    scale = (solid / (4 / 3 * math.pi * np.sum(u**3))) ** (1 / 3)
+    return u * scale
+
+
+def _contact_counts(state: SimState) -> np.ndarray:
+    p = state.particles
+    nl = state.nlist
+    pos = np.asarray(p.pos)
+    r = np.asarray(p.radius)
+    i, j = np.asarray(nl.i)[np.asarray(nl.valid)], np.asarray(nl.j)[np.asarray(nl.valid)]
+    touching = np.linalg.norm(pos[j] - pos[i], axis=1) < r[i] + r[j]
+    counts = np.bincount(i[touching], minlength=p.n) + np.bincount(j[touching], minlength=p.n)
+    wpos = np.asarray(state.walls.position)
+    for w in range(6):
+        d = walls_mod.INWARD[w] * (pos[:, walls_mod.AXIS[w]] - wpos[w])
+        counts += d < r
+    return counts
+
+
+def _with_radius(state: SimState, radius, density: float) -> SimState:
+    """Same state with new radii (masses follow), the neighbour list rebuilt at once."""
+    p = state.particles
+    r = jnp.asarray(radius, p.radius.dtype)
+    mass = density * 4.0 / 3.0 * jnp.pi * r**3
+    p = p.replace(radius=r, mass=mass, inertia=0.4 * mass * r**2)
+    # Re-allocate: the cell size must follow the grown radii.
+    w = state.walls.position
+    nl = neighbours.allocate(p.pos, r, 0.2 * float(jnp.min(r)), w[0::2], w[1::2])
+    hist = linear_contact.init_history(nl.i.shape[0], p.pos.dtype)
+    return state.replace(particles=p, nlist=nl, contacts=hist)
+
+
+def generate(
+    n_particles: int | None = None,
+    d_min: float | None = None,
+    edge: float = 0.16,
+    size_ratio: float = 1.66,
+    seed: int = 0,
+    params: MicroParams = MicroParams(),
+    porosity_target: float = 0.37,
+    iso_stress: float = 0.056e6,
+    bond_gap: float | None = None,
+    growth_increments: int = 12,
+    relax_steps: int = 400,
+    servo_max_steps: int = 20000,
+    dtype=jnp.float64,
+    verbose: bool = False,
+) -> Sample:
+    """Make a dense bonded cube of edge ``edge`` (m), by particle count or by D_min (m).
+
+    bond_gap defaults to 1 % of the smallest radius. Frictionless packing (dense), then
+    bonds; the returned Sample holds a report with porosity, coordination number, bond
+    count, floaters remaining and the steps spent.
+    """
+    if not edge > 0:
+        raise ValueError(f"sample edge must be positive, got {edge} m")
+    rng = np.random.default_rng(seed)
+    r_final = radii_for(n_particles, d_min, edge, size_ratio, porosity_target, rng)
+    n = r_final.size
+    lo = np.zeros(3)
+    hi = np.full(3, edge)
+    start = 0.25
+    pos = rng.uniform(lo + r_final[:, None] * start, hi - r_final[:, None] * start, size=(n, 3))
+    packing = MicroParams(**{**vars(params), "friction": 0.0, "wall_friction": 0.0})
+    # Critical timestep estimate for a dense packing (coordination ~12, equal spheres):
+    # dt = R sqrt(2 rho / (9 E)); run at half of it.
+    dt = 0.5 * float(np.min(r_final)) * math.sqrt(2 * params.density / (9 * params.E_c))
+    model = packing.model(dt, dtype)
+    p = make_particles(pos, r_final * start, params.density, dtype)
+    state = init_state(p, walls_mod.box_walls(lo, hi, dtype), skin=0.2 * start * float(np.min(r_final)))
+    total = 0
+    for k in range(1, growth_increments + 1):
+        f = start + (1 - start) * k / growth_increments
+        state = _with_radius(state, r_final * f, params.density)
+        state, _ = run(state, model, relax_steps, record_every=relax_steps // 4, chunk_records=4)
+        total += relax_steps
+    # Isotropic servo stage to iso_stress.
+    w = state.walls.replace(servo=jnp.ones(6, bool), target_stress=jnp.full(6, iso_stress, dtype),
+                            max_speed=jnp.asarray(0.05, dtype))
+    state = state.replace(walls=w)
+    dt_crit = critical_timestep(state, model)
+    if dt > 0.9 * dt_crit:
+        model = model.replace(dt=jnp.asarray(0.5 * dt_crit, dtype))
+
+    def settled(s, h):
+        sig = h["wall_stress"][-1]
+        return bool(np.all(np.abs(sig - iso_stress) < 0.02 * iso_stress) and h["unbalanced_ratio"][-1] < 1e-2)
+
+    for rounds in range(5):
+        state, h = run(state, model, servo_max_steps, record_every=100, chunk_records=10, callback=settled)
+        total += int(len(h) * 100)
+        counts = _contact_counts(state)
+        floaters = counts < 3
+        if verbose:
+            print(f"genesis round {rounds}: floaters {int(floaters.sum())}, stress {np.asarray(h['wall_stress'][-1])}")
+        if not floaters.any():
+            break
+        r = np.asarray(state.particles.radius) * np.where(floaters, 1.03, 1.0)
+        state = _with_radius(state, r, params.density)
+    counts = _contact_counts(state)
+    # Bonds on touching pairs and pairs within bond_gap.
+    pos = np.asarray(state.particles.pos)
+    r = np.asarray(state.particles.radius)
+    gap_tol = 0.01 * float(r.min()) if bond_gap is None else float(bond_gap)
+    if gap_tol < 0:
+        raise ValueError(f"bond_gap must be >= 0, got {bond_gap} m")
+    valid = np.asarray(state.nlist.valid)
+    i, j = np.asarray(state.nlist.i)[valid], np.asarray(state.nlist.j)[valid]
+    gap = np.linalg.norm(pos[j] - pos[i], axis=1) - r[i] - r[j]
+    bonded = gap < gap_tol
+    bi, bj = i[bonded].astype(np.int32), j[bonded].astype(np.int32)
+    wpos = np.asarray(state.walls.position)
+    box_lo, box_hi = wpos[0::2].copy(), wpos[1::2].copy()
+    vol = float(np.prod(box_hi - box_lo))
+    touching = gap < 0
+    report = {
+        "particles": int(n),
+        "porosity": float(1 - np.sum(4 / 3 * np.pi * r**3) / vol),
+        "coordination_number": float(2 * touching.sum() / n),
+        "bonds": int(bonded.sum()),
+        "floaters": int((counts < 3).sum()),
+        "d_min_m": float(2 * r.min()),
+        "d_max_m": float(2 * r.max()),
+        "iso_stress_Pa": float(iso_stress),
+        "steps": int(total),
+        "edge_m": [float(x) for x in box_hi - box_lo],
+    }
+    score = np.random.default_rng(seed + 1).standard_normal(bi.size)
+    return Sample(pos=pos, radius=r, box_lo=box_lo, box_hi=box_hi, bond_i=bi, bond_j=bj,
+                  bond_score=score, seed=seed, report=report)

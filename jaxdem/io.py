@@ -1,0 +1,161 @@
+"""HDF5 and VTK output. Every file is readable with plain h5py / ParaView.
+
+HDF5 layout of a sample file (``save_sample``; attribute ``format = "jaxdem-sample"``):
+
+    /particles/pos      (N, 3) float64 m
+    /particles/radius   (N,)   float64 m
+    /box/lo, /box/hi    (3,)   float64 m     wall positions after genesis
+    /bonds/i, /bonds/j  (B,)   int32         bonded pairs, i < j
+    /bonds/score        (B,)   float64       standard-normal bond strength scores
+    attrs: format, version, seed, report (JSON text)
+
+A state (``save_state``) is written as nested groups mirroring the SimState pytree
+(``/state/particles/pos`` ...), a history (``save_history``) as one dataset per Record
+field under ``/history`` (leading axis = records). ``append_history`` grows the datasets
+in place so an interrupted run leaves a valid partial file.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from jaxdem import __version__
+from jaxdem.genesis import Sample
+
+SAMPLE_FORMAT = "jaxdem-sample"
+
+
+def save_sample(path, sample: Sample) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with h5py.File(tmp, "w") as f:
+        f.attrs["format"] = SAMPLE_FORMAT
+        f.attrs["version"] = __version__
+        f.attrs["seed"] = int(sample.seed)
+        f.attrs["report"] = json.dumps(sample.report)
+        f["particles/pos"] = np.asarray(sample.pos, np.float64)
+        f["particles/radius"] = np.asarray(sample.radius, np.float64)
+        f["box/lo"] = np.asarray(sample.box_lo, np.float64)
+        f["box/hi"] = np.asarray(sample.box_hi, np.float64)
+        f["bonds/i"] = np.asarray(sample.bond_i, np.int32)
+        f["bonds/j"] = np.asarray(sample.bond_j, np.int32)
+        f["bonds/score"] = np.asarray(sample.bond_score, np.float64)
+    tmp.replace(path)  # atomic: a crash never leaves a half-written sample
+    return path
+
+
+def load_sample(path) -> Sample:
+    """Load and validate a sample file; errors name the file and what is wrong."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: sample file not found")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as e:
+        raise ValueError(f"{path}: not an HDF5 file ({e})") from None
+    with f:
+        if f.attrs.get("format") != SAMPLE_FORMAT:
+            raise ValueError(f"{path}: not a jaxdem sample (attribute format={f.attrs.get('format')!r})")
+        try:
+            pos = f["particles/pos"][()]
+            radius = f["particles/radius"][()]
+            s = Sample(
+                pos=pos, radius=radius, box_lo=f["box/lo"][()], box_hi=f["box/hi"][()],
+                bond_i=f["bonds/i"][()], bond_j=f["bonds/j"][()], bond_score=f["bonds/score"][()],
+                seed=int(f.attrs["seed"]), report=json.loads(f.attrs["report"]),
+            )
+        except KeyError as e:
+            raise ValueError(f"{path}: missing dataset or attribute {e}") from None
+    n = s.pos.shape[0]
+    if s.pos.ndim != 2 or s.pos.shape[1] != 3 or s.radius.shape != (n,):
+        raise ValueError(f"{path}: particles/pos must be (N, 3) and particles/radius (N,), got {s.pos.shape}, {s.radius.shape}")
+    if not (np.all(np.isfinite(s.pos)) and np.all(s.radius > 0)):
+        raise ValueError(f"{path}: particle positions must be finite and radii positive")
+    b = s.bond_i.shape
+    if s.bond_j.shape != b or s.bond_score.shape != b or (b[0] and (s.bond_i.min() < 0 or s.bond_j.max() >= n)):
+        raise ValueError(f"{path}: bonds/i, bonds/j, bonds/score must have equal length and index particles 0..{n - 1}")
+    return s
+
+
+def _write_tree(g: h5py.Group, obj) -> None:
+    for fld in dataclasses.fields(obj):
+        v = getattr(obj, fld.name)
+        if dataclasses.is_dataclass(v):
+            _write_tree(g.create_group(fld.name), v)
+        elif fld.metadata.get("static", False):
+            g.attrs[fld.name] = json.dumps(v if isinstance(v, (int, float, str, list, tuple)) else repr(v))
+        else:
+            g[fld.name] = np.asarray(v)
+
+
+def save_state(path, state, group: str = "state") -> Path:
+    """Write a SimState (or any pytree dataclass) as nested HDF5 groups."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with h5py.File(path, "a") as f:
+        if group in f:
+            del f[group]
+        _write_tree(f.create_group(group), state)
+    return path
+
+
+def append_history(path, history, group: str = "history") -> Path:
+    """Append the rows of a History to resizable datasets (creating them on first call)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with h5py.File(path, "a") as f:
+        g = f.require_group(group)
+        for k, v in history.data.items():
+            v = np.asarray(v)
+            if k not in g:
+                g.create_dataset(k, data=v, maxshape=(None,) + v.shape[1:], chunks=True)
+            else:
+                d = g[k]
+                old = d.shape[0]
+                d.resize(old + v.shape[0], axis=0)
+                d[old:] = v
+        f.flush()
+    return path
+
+
+def load_history(path, group: str = "history") -> dict[str, np.ndarray]:
+    with h5py.File(path, "r") as f:
+        return {k: f[group][k][()] for k in f[group]}
+
+
+def write_vtk(prefix, state) -> tuple[Path, Path]:
+    """Legacy-VTK files for ParaView: ``prefix_particles.vtk`` (points with radius and
+    velocity) and ``prefix_bonds.vtk`` (bonds as lines with ``intact`` and ``break_mode``)."""
+    prefix = Path(prefix)
+    prefix.parent.mkdir(parents=True, exist_ok=True)
+    p = state.particles
+    pos = np.asarray(p.pos, np.float64)
+    n = pos.shape[0]
+    pts = "\n".join(f"{x:.9g} {y:.9g} {z:.9g}" for x, y, z in pos)
+    vel = "\n".join(f"{x:.6g} {y:.6g} {z:.6g}" for x, y, z in np.asarray(p.vel))
+    rad = "\n".join(f"{r:.9g}" for r in np.asarray(p.radius))
+    fp = Path(f"{prefix}_particles.vtk")
+    fp.write_text(
+        f"# vtk DataFile Version 3.0\njaxdem particles\nASCII\nDATASET POLYDATA\nPOINTS {n} double\n{pts}\n"
+        f"VERTICES {n} {2 * n}\n" + "\n".join(f"1 {k}" for k in range(n)) + "\n"
+        f"POINT_DATA {n}\nSCALARS radius double 1\nLOOKUP_TABLE default\n{rad}\nVECTORS velocity double\n{vel}\n"
+    )
+    b = state.bonds
+    bi, bj = np.asarray(b.i), np.asarray(b.j)
+    nb = bi.size
+    intact = np.asarray(b.history.intact, np.float64)
+    mode = np.asarray(b.history.break_mode, np.int32)
+    fb = Path(f"{prefix}_bonds.vtk")
+    fb.write_text(
+        f"# vtk DataFile Version 3.0\njaxdem bonds\nASCII\nDATASET POLYDATA\nPOINTS {n} double\n{pts}\n"
+        f"LINES {nb} {3 * nb}\n" + "".join(f"2 {a} {c}\n" for a, c in zip(bi, bj))
+        + f"CELL_DATA {nb}\nSCALARS intact double 1\nLOOKUP_TABLE default\n"
+        + "".join(f"{x:.6g}\n" for x in intact)
+        + "SCALARS break_mode int 1\nLOOKUP_TABLE default\n" + "".join(f"{x}\n" for x in mode)
+    )
+    return fp, fb

@@ -1,0 +1,201 @@
+"""One DEM timestep as a visible pipeline (collider, geometry, laws, walls, integrator).
+
+    nlist, hist = neighbours.update(...)        # fixed capacity, overflow flag, history remapped by key
+    geom        = geometry.of_pairs(...)        # every candidate pair of the neighbour list
+    f_contact   = linear_contact.forces(...)    # every touching pair (bonded or not)
+    f_bond      = parallel_bond.forces(...)     # the bonds installed at genesis
+    f_wall      = linear_contact.forces(...)    # sphere-wall pairs
+    F, M        = accumulate(...)               # one scatter-add per quantity
+    particles   = integrate.leapfrog(...)       # local damping inside
+    walls       = walls.advance(...)            # wall reactions, servo, motion
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxdem import geometry, integrate, neighbours
+from jaxdem import walls as walls_mod
+from jaxdem._pytree import pytree_dataclass
+from jaxdem.geometry import PairGeometry
+from jaxdem.laws import linear_contact, parallel_bond
+from jaxdem.laws.base import PairForces
+from jaxdem.state import Particles
+
+
+@pytree_dataclass
+class Bonds:
+    """Parallel bonds installed at genesis: a fixed list of B pairs (i < j) with their history."""
+
+    i: jnp.ndarray
+    j: jnp.ndarray
+    history: parallel_bond.History
+
+
+@pytree_dataclass
+class Model:
+    """Micro-parameters and numerics of a run (a pytree: differentiable leaves).
+
+    contact:      linear contact between spheres (SPEC 6.1)
+    wall_contact: linear contact between spheres and walls
+    bond:         linear parallel bond (SPEC 6.2)
+    damping:      () local damping coefficient alpha (0.7 for quasi-static tests)
+    dt:           () s timestep
+    """
+
+    contact: linear_contact.Params
+    wall_contact: linear_contact.Params
+    bond: parallel_bond.Params
+    damping: jnp.ndarray
+    dt: jnp.ndarray
+
+
+@pytree_dataclass
+class SimState:
+    """Everything that evolves during a run.
+
+    particles:     Particles (N)
+    walls:         Walls (6)
+    nlist:         NeighbourList (capacity P)
+    contacts:      linear_contact.History (P), keyed by the neighbour-list pair
+    wall_contacts: linear_contact.History (6 N), sphere-wall shear history
+    bonds:         Bonds (B)
+    step:          () int32 number of steps taken
+    time:          () s
+    """
+
+    particles: Particles
+    walls: walls_mod.Walls
+    nlist: neighbours.NeighbourList
+    contacts: linear_contact.History
+    wall_contacts: linear_contact.History
+    bonds: Bonds
+    step: jnp.ndarray
+    time: jnp.ndarray
+
+
+@pytree_dataclass
+class StepInfo:
+    """Diagnostics of one step (SI units).
+
+    kinetic_energy:   () J   translational + rotational
+    contact_energy:   () J   strain energy in sphere-sphere and sphere-wall contacts
+    bond_energy:      () J   strain energy in the parallel bonds
+    unbalanced_ratio: ()     mean |net force| / mean |contact force| (PFC's equilibrium measure)
+    max_step_disp:    () m   largest particle displacement in this step
+    finite:           () bool every position and velocity finite
+    """
+
+    kinetic_energy: jnp.ndarray
+    contact_energy: jnp.ndarray
+    bond_energy: jnp.ndarray
+    unbalanced_ratio: jnp.ndarray
+    max_step_disp: jnp.ndarray
+    finite: jnp.ndarray
+
+
+def accumulate(n: int, pairs: list[tuple[PairGeometry, PairForces]], pos: jnp.ndarray):
+    """Sum pair forces and moments onto bodies: j gets (f, m + (c - x_j) x f), i the opposite.
+
+    Returns force (N, 3) N, moment (N, 3) N m. Padded slots carry zero force.
+    """
+    idx, f_all, m_all = [], [], []
+    for g, f in pairs:
+        lever_j = g.contact_point - pos[g.j]
+        lever_i = g.contact_point - pos[g.i]
+        idx += [g.j, g.i]
+        f_all += [f.force, -f.force]
+        m_all += [f.moment + jnp.cross(lever_j, f.force), -f.moment - jnp.cross(lever_i, f.force)]
+    idx = jnp.concatenate(idx)
+    force = jax.ops.segment_sum(jnp.concatenate(f_all), idx, num_segments=n)
+    moment = jax.ops.segment_sum(jnp.concatenate(m_all), idx, num_segments=n)
+    return force, moment
+
+
+def wall_accumulate(n: int, g: PairGeometry, f: PairForces, pos: jnp.ndarray):
+    """Sphere side of sphere-wall forces: (N, 3) force and moment on the spheres."""
+    lever = g.contact_point - pos[g.j]
+    force = jax.ops.segment_sum(f.force, g.j, num_segments=n)
+    moment = jax.ops.segment_sum(f.moment + jnp.cross(lever, f.force), g.j, num_segments=n)
+    return force, moment
+
+
+def step(state: SimState, model: Model) -> tuple[SimState, StepInfo]:
+    """Advance the whole system by one timestep ``model.dt``. Pure and jit-able."""
+    p, dt = state.particles, model.dt
+    n = p.n
+
+    nlist, contact_hist = neighbours.update(state.nlist, p.pos, p.radius, state.contacts)
+    g_c = geometry.of_pairs(p.pos, p.vel, p.omega, p.radius, nlist.i, nlist.j, nlist.valid, dt)
+    f_c, contact_hist = linear_contact.forces(g_c, contact_hist, model.contact)
+
+    b = state.bonds
+    g_b = geometry.of_pairs(p.pos, p.vel, p.omega, p.radius, b.i, b.j, jnp.ones(b.i.shape, bool), dt)
+    f_b, bond_hist = parallel_bond.forces(g_b, b.history, model.bond, step=state.step)
+
+    g_w = walls_mod.of_spheres(p, state.walls, dt)
+    f_w, wall_hist = linear_contact.forces(g_w, state.wall_contacts, model.wall_contact)
+    k_w = linear_contact.stiffness(g_w, wall_hist, model.wall_contact).translational
+
+    force, moment = accumulate(n, [(g_c, f_c), (g_b, f_b)], p.pos)
+    fw, mw = wall_accumulate(n, g_w, f_w, p.pos)
+    force, moment = force + fw, moment + mw
+
+    new_p = integrate.leapfrog(p, force, moment, dt, model.damping)
+    wall_force = walls_mod.reaction(g_w, f_w.force, n)
+    wall_k = jax.ops.segment_sum(k_w, g_w.i, num_segments=6)
+    new_w = walls_mod.advance(state.walls, wall_force, wall_k, dt)
+
+    # Diagnostics (cheap reductions over N and P).
+    v_mid = 0.5 * (p.vel + new_p.vel)
+    w_mid = 0.5 * (p.omega + new_p.omega)
+    ke = 0.5 * jnp.sum(p.mass * jnp.sum(v_mid**2, -1)) + 0.5 * jnp.sum(p.inertia * jnp.sum(w_mid**2, -1))
+    contact_mag = (
+        jnp.sum(geometry.safe_norm(f_c.force)) * 2 + jnp.sum(geometry.safe_norm(f_b.force)) * 2
+        + jnp.sum(geometry.safe_norm(f_w.force))
+    )
+    n_contacts = 2 * jnp.sum(f_c.energy > 0) + 2 * jnp.sum(f_b.energy > 0) + jnp.sum(f_w.energy > 0)
+    mean_contact = contact_mag / jnp.maximum(n_contacts, 1)
+    mean_net = jnp.mean(geometry.safe_norm(force))
+    info = StepInfo(
+        kinetic_energy=ke,
+        contact_energy=jnp.sum(f_c.energy) + jnp.sum(f_w.energy),
+        bond_energy=jnp.sum(f_b.energy),
+        unbalanced_ratio=mean_net / jnp.maximum(mean_contact, 1e-300),
+        max_step_disp=jnp.max(geometry.safe_norm(new_p.pos - p.pos)),
+        finite=jnp.all(jnp.isfinite(new_p.pos)) & jnp.all(jnp.isfinite(new_p.vel)),
+    )
+    new_state = state.replace(
+        particles=new_p, walls=new_w, nlist=nlist, contacts=contact_hist, wall_contacts=wall_hist,
+        bonds=b.replace(history=bond_hist), step=state.step + 1, time=state.time + dt,
+    )
+    return new_state, info
+
+
+def init_state(
+    particles: Particles,
+    walls: walls_mod.Walls,
+    bonds: Bonds | None = None,
+    skin: float | None = None,
+    capacity_factor: float = 1.5,
+) -> SimState:
+    """Assemble a SimState on the host: allocates the neighbour list (skin defaults to
+    0.2 x the smallest radius) and zero contact history."""
+    dtype = particles.pos.dtype
+    rmin = float(jnp.min(particles.radius))
+    skin = 0.2 * rmin if skin is None else float(skin)
+    if not skin > 0:
+        raise ValueError(f"neighbour skin must be positive, got {skin} m")
+    lo = walls.position[0::2]
+    hi = walls.position[1::2]
+    nl = neighbours.allocate(particles.pos, particles.radius, skin, lo, hi, capacity_factor=capacity_factor)
+    if bonds is None:
+        empty = jnp.zeros((0,), jnp.int32)
+        bonds = Bonds(i=empty, j=empty, history=parallel_bond.init_history(
+            0, dtype, jnp.zeros((0,), dtype), jnp.zeros((0,), dtype)))
+    return SimState(
+        particles=particles, walls=walls, nlist=nl,
+        contacts=linear_contact.init_history(nl.i.shape[0], dtype),
+        wall_contacts=linear_contact.init_history(6 * particles.n, dtype),
+        bonds=bonds, step=jnp.zeros((), jnp.int32), time=jnp.zeros((), dtype),
+    )

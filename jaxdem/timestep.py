@@ -1,0 +1,66 @@
+"""Critical timestep (SPEC 6.4) and density scaling.
+
+Per particle, dt_i = min(sqrt(m_i / k_i), sqrt(I_i / kr_i)) with k_i the summed
+translational stiffness of its touching contacts, bonds and walls, and kr_i the summed
+rotational stiffness (PFC's estimate). The critical timestep is the minimum over
+particles; runs use ``safety * dt_crit``.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdem import geometry
+from jaxdem import walls as walls_mod
+from jaxdem.laws import linear_contact, parallel_bond
+from jaxdem.step import Model, SimState
+
+
+def particle_stiffness(state: SimState, model: Model) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """(N,) summed translational (N/m) and rotational (N m/rad) stiffness per particle."""
+    p = state.particles
+    n = p.n
+    nl = state.nlist
+    zero_dt = jnp.zeros((), p.pos.dtype)
+    g_c = geometry.of_pairs(p.pos, p.vel, p.omega, p.radius, nl.i, nl.j, nl.valid, zero_dt)
+    s_c = linear_contact.stiffness(g_c, state.contacts, model.contact)
+    b = state.bonds
+    g_b = geometry.of_pairs(p.pos, p.vel, p.omega, p.radius, b.i, b.j, jnp.ones(b.i.shape, bool), zero_dt)
+    s_b = parallel_bond.stiffness(g_b, b.history, model.bond)
+    g_w = walls_mod.of_spheres(p, state.walls, zero_dt)
+    s_w = linear_contact.stiffness(g_w, state.wall_contacts, model.wall_contact)
+    idx = jnp.concatenate([g_c.i, g_c.j, g_b.i, g_b.j, g_w.j])
+    kt = jnp.concatenate([s_c.translational] * 2 + [s_b.translational] * 2 + [s_w.translational])
+    kr = jnp.concatenate([s_c.rotational] * 2 + [s_b.rotational] * 2 + [s_w.rotational])
+    return (jax.ops.segment_sum(kt, idx, num_segments=n), jax.ops.segment_sum(kr, idx, num_segments=n))
+
+
+@jax.jit
+def _per_particle_dt(state: SimState, model: Model) -> jnp.ndarray:
+    kt, kr = particle_stiffness(state, model)
+    p = state.particles
+    big = jnp.asarray(jnp.inf, p.pos.dtype)
+    dt_t = jnp.where(kt > 0, jnp.sqrt(p.mass / jnp.where(kt > 0, kt, 1.0)), big)
+    dt_r = jnp.where(kr > 0, jnp.sqrt(p.inertia / jnp.where(kr > 0, kr, 1.0)), big)
+    return jnp.minimum(dt_t, dt_r)
+
+
+def critical_timestep(state: SimState, model: Model) -> float:
+    """Critical timestep (s) of the current configuration; inf if nothing touches."""
+    return float(jnp.min(_per_particle_dt(state, model)))
+
+
+def density_scaling(state: SimState, model: Model, dt: float, safety: float = 0.8) -> tuple[SimState, float]:
+    """Scale masses and inertias of the particles whose own critical timestep is below
+    dt / safety so that ``dt`` runs at the given safety factor. Quasi-static runs only.
+
+    Returns the new state and the mass-weighted mean scaling factor (report it).
+    """
+    per = np.asarray(_per_particle_dt(state, model))
+    need = dt / safety
+    factor = np.where(per < need, (need / per) ** 2, 1.0)
+    p = state.particles
+    f = jnp.asarray(factor, p.mass.dtype)
+    mean_factor = float(np.sum(factor * np.asarray(p.mass)) / np.sum(np.asarray(p.mass)))
+    return state.replace(particles=p.replace(mass=p.mass * f, inertia=p.inertia * f)), mean_factor

@@ -1,0 +1,146 @@
+"""Six planar walls of a box: velocity-controlled or servo-controlled to a target stress.
+
+Wall w in 0..5 is, in order, x-, x+, y-, y+, z-, z+ (axis = w // 2, side = w % 2).
+Its inward normal is +e_axis for the low wall and -e_axis for the high wall.
+Stresses are compressive positive: the summed normal contact force on the wall over
+the current face area (SPEC 6.4); strains from wall positions, compression positive.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdem._pytree import pytree_dataclass
+from jaxdem.geometry import PairGeometry
+from jaxdem.state import Particles
+
+AXIS = np.array([0, 0, 1, 1, 2, 2])
+# +1 for low walls (inward normal +e_axis), -1 for high walls.
+INWARD = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
+
+
+@pytree_dataclass
+class Walls:
+    """Box walls (SI units, compression positive).
+
+    position:      (6,) m     wall coordinate along its axis (x-, x+, y-, y+, z-, z+)
+    initial:       (6,) m     positions at the start of loading (strain reference)
+    velocity:      (6,) m/s   wall velocity along +axis (used as-is where not servo)
+    active:        (6,) bool  inactive walls exert no force (a free face)
+    servo:         (6,) bool  velocity follows the servo law towards target_stress
+    target_stress: (6,) Pa
+    gain:          ()         servo gain, below 1 (SPEC 6.4)
+    max_speed:     ()  m/s    servo velocity cap
+    force:         (6,) N     normal force of the last step (compression positive)
+    stiffness:     (6,) N/m   summed normal stiffness of the wall's contacts, last step
+    """
+
+    position: jnp.ndarray
+    initial: jnp.ndarray
+    velocity: jnp.ndarray
+    active: jnp.ndarray
+    servo: jnp.ndarray
+    target_stress: jnp.ndarray
+    gain: jnp.ndarray
+    max_speed: jnp.ndarray
+    force: jnp.ndarray
+    stiffness: jnp.ndarray
+
+
+def box_walls(lo, hi, dtype=jnp.float64, gain: float = 0.5, max_speed: float = 1.0) -> Walls:
+    """Six fixed, active walls on the box [lo, hi] (each (3,) m)."""
+    lo = np.asarray(lo, float)
+    hi = np.asarray(hi, float)
+    if lo.shape != (3,) or hi.shape != (3,) or not np.all(hi > lo):
+        raise ValueError(f"box walls need lo < hi on every axis, got lo={lo}, hi={hi}")
+    if not 0 < gain < 1:
+        raise ValueError(f"servo gain must be in (0, 1), got {gain}")
+    pos = jnp.asarray(np.stack([lo, hi], axis=1).reshape(6), dtype)
+    z = jnp.zeros(6, dtype)
+    return Walls(
+        position=pos, initial=pos, velocity=z, active=jnp.ones(6, bool), servo=jnp.zeros(6, bool),
+        target_stress=z, gain=jnp.asarray(gain, dtype), max_speed=jnp.asarray(max_speed, dtype),
+        force=z, stiffness=z,
+    )
+
+
+def lengths(w: Walls) -> jnp.ndarray:
+    """(3,) current box edge lengths (m)."""
+    return w.position[1::2] - w.position[0::2]
+
+
+def face_areas(w: Walls) -> jnp.ndarray:
+    """(6,) current area of each face (m^2): the product of the other two edge lengths."""
+    ell = lengths(w)
+    a = jnp.stack([ell[1] * ell[2], ell[0] * ell[2], ell[0] * ell[1]])
+    return jnp.repeat(a, 2)
+
+
+def stresses(w: Walls) -> jnp.ndarray:
+    """(6,) normal stress on each wall (Pa, compression positive)."""
+    return w.force / face_areas(w)
+
+
+def strains(w: Walls) -> jnp.ndarray:
+    """(3,) normal strains along x, y, z from wall positions (compression positive)."""
+    l0 = w.initial[1::2] - w.initial[0::2]
+    return (l0 - lengths(w)) / l0
+
+
+def of_spheres(p: Particles, w: Walls, dt) -> PairGeometry:
+    """Geometry of all 6 N sphere-wall pairs, wall-major (pair w * N + k).
+
+    Body i is the wall (translating with its velocity), body j the sphere.
+    Pairs with inactive walls are not valid.
+    """
+    n = p.n
+    dtype = p.pos.dtype
+    axis = jnp.asarray(AXIS)
+    inward = jnp.asarray(INWARD, dtype)
+    normal6 = jnp.zeros((6, 3), dtype).at[jnp.arange(6), axis].set(inward)  # (6, 3)
+    coord = p.pos[:, axis].T  # (6, N)
+    dist = inward[:, None] * (coord - w.position[:, None])  # signed distance centre-wall
+    overlap = p.radius[None, :] - dist
+    valid = jnp.broadcast_to(w.active[:, None], (6, n))
+    normal = jnp.broadcast_to(normal6[:, None, :], (6, n, 3))
+    cp = p.pos[None] - (p.radius[None, :] - 0.5 * jnp.maximum(overlap, 0.0))[..., None] * normal
+    v_sphere = p.vel[None] + jnp.cross(p.omega[None], cp - p.pos[None])
+    e_axis = jnp.zeros((6, 3), dtype).at[jnp.arange(6), axis].set(1.0)
+    v_wall = (w.velocity[:, None] * e_axis)[:, None, :]  # (6, 1, 3)
+    du = (v_sphere - v_wall) * dt
+    dtheta = jnp.broadcast_to(p.omega[None] * dt, (6, n, 3))
+    flat = lambda a: a.reshape((6 * n,) + a.shape[2:])
+    r = jnp.broadcast_to(p.radius[None, :], (6, n))
+    valid_f = flat(valid)
+    return PairGeometry(
+        i=jnp.repeat(jnp.arange(6, dtype=jnp.int32), n), j=jnp.tile(jnp.arange(n, dtype=jnp.int32), 6),
+        valid=valid_f, normal=flat(normal), distance=flat(dist),
+        overlap=jnp.where(valid_f, flat(overlap), -1.0), contact_point=flat(cp),
+        r_min=flat(r), length=flat(r),
+        du=jnp.where(valid_f[:, None], flat(du), 0.0), dtheta=jnp.where(valid_f[:, None], flat(dtheta), 0.0),
+    )
+
+
+def advance(w: Walls, normal_force: jnp.ndarray, stiffness: jnp.ndarray, dt) -> Walls:
+    """Record wall forces, apply the servo law and move the walls by one step.
+
+    normal_force (6,) N (compression positive), stiffness (6,) N/m.
+    Servo (SPEC 6.4): outward speed G (sigma - sigma_target), G = gain A / (k_wall dt),
+    so one step corrects the stress error by the fraction ``gain``; capped at max_speed.
+    """
+    area = face_areas(w)
+    sigma = normal_force / area
+    k = jnp.maximum(stiffness, 1e-12)
+    speed_out = w.gain * area / (k * dt) * (sigma - w.target_stress)
+    speed_out = jnp.clip(speed_out, -w.max_speed, w.max_speed)
+    # Outward is -axis for the low wall and +axis for the high wall.
+    servo_velocity = -jnp.asarray(INWARD, w.position.dtype) * speed_out
+    velocity = jnp.where(w.servo & w.active, servo_velocity, w.velocity)
+    return w.replace(position=w.position + velocity * dt, velocity=velocity, force=normal_force, stiffness=stiffness)
+
+
+def reaction(geom: PairGeometry, force_on_sphere: jnp.ndarray, n: int) -> jnp.ndarray:
+    """(6,) normal force on each wall from the sphere-wall forces (compression positive)."""
+    fn = jnp.sum(force_on_sphere * geom.normal, axis=-1)  # push on the sphere away from the wall
+    return jax.ops.segment_sum(fn, geom.i, num_segments=6)
