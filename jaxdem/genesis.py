@@ -101,6 +101,27 @@ def radii_for(n_particles: int | None, d_min: float | None, edge: float, ratio: 
     return u * scale
 
 
+def bond_pairs(pos, radius, gap_tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """(i, j) int32 arrays of all pairs (i < j) whose gap d - R_i - R_j is below ``gap_tol`` m
+    (touching pairs included), found with the engine's neighbour list."""
+    if not gap_tol >= 0:
+        raise ValueError(f"bond_gap must be >= 0, got {gap_tol} m")
+    pos = np.asarray(pos, np.float64)
+    r = np.asarray(radius, np.float64)
+    skin = max(gap_tol, 1e-3 * float(r.min()))
+    nl = neighbours.allocate(jnp.asarray(pos), jnp.asarray(r), skin, pos.min(0), pos.max(0))
+    valid = np.asarray(nl.valid)
+    i, j = np.asarray(nl.i)[valid], np.asarray(nl.j)[valid]
+    gap = np.linalg.norm(pos[j] - pos[i], axis=1) - r[i] - r[j]
+    keep = gap < gap_tol
+    return i[keep].astype(np.int32), j[keep].astype(np.int32)
+
+
+def _touching_pairs(pos, r) -> int:
+    i, j = bond_pairs(pos, r, 0.0)
+    return int(i.size)
+
+
 def _contact_counts(state: SimState) -> np.ndarray:
     p = state.particles
     nl = state.nlist
@@ -116,12 +137,15 @@ def _contact_counts(state: SimState) -> np.ndarray:
     return counts
 
 
-def _with_radius(state: SimState, radius, density: float) -> SimState:
-    """Same state with new radii (masses follow), the neighbour list rebuilt at once."""
+def _with_radius(state: SimState, radius, density: float, mass_radius=None) -> SimState:
+    """Same state with new radii, the neighbour list rebuilt at once. Masses are those of
+    spheres of ``mass_radius`` (default: the new radii); during radius expansion the final
+    masses keep the timestep of the final packing valid throughout (a density scaling)."""
     p = state.particles
     r = jnp.asarray(radius, p.radius.dtype)
-    mass = density * 4.0 / 3.0 * jnp.pi * r**3
-    p = p.replace(radius=r, mass=mass, inertia=0.4 * mass * r**2)
+    rm = r if mass_radius is None else jnp.asarray(mass_radius, r.dtype)
+    mass = density * 4.0 / 3.0 * jnp.pi * rm**3
+    p = p.replace(radius=r, mass=mass, inertia=0.4 * mass * rm**2)
     # Re-allocate: the cell size must follow the grown radii.
     w = state.walls.position
     nl = neighbours.allocate(p.pos, r, 0.2 * float(jnp.min(r)), w[0::2], w[1::2])
@@ -170,7 +194,7 @@ def generate(
     total = 0
     for k in range(1, growth_increments + 1):
         f = start + (1 - start) * k / growth_increments
-        state = _with_radius(state, r_final * f, params.density)
+        state = _with_radius(state, r_final * f, params.density, mass_radius=r_final)
         state, _ = run(state, model, relax_steps, record_every=relax_steps // 4, chunk_records=4)
         total += relax_steps
     # Isotropic servo stage to iso_stress.
@@ -197,26 +221,19 @@ def generate(
         r = np.asarray(state.particles.radius) * np.where(floaters, 1.03, 1.0)
         state = _with_radius(state, r, params.density)
     counts = _contact_counts(state)
-    # Bonds on touching pairs and pairs within bond_gap.
     pos = np.asarray(state.particles.pos)
     r = np.asarray(state.particles.radius)
     gap_tol = 0.01 * float(r.min()) if bond_gap is None else float(bond_gap)
-    if gap_tol < 0:
-        raise ValueError(f"bond_gap must be >= 0, got {bond_gap} m")
-    valid = np.asarray(state.nlist.valid)
-    i, j = np.asarray(state.nlist.i)[valid], np.asarray(state.nlist.j)[valid]
-    gap = np.linalg.norm(pos[j] - pos[i], axis=1) - r[i] - r[j]
-    bonded = gap < gap_tol
-    bi, bj = i[bonded].astype(np.int32), j[bonded].astype(np.int32)
+    bi, bj = bond_pairs(pos, r, gap_tol)
     wpos = np.asarray(state.walls.position)
     box_lo, box_hi = wpos[0::2].copy(), wpos[1::2].copy()
     vol = float(np.prod(box_hi - box_lo))
-    touching = gap < 0
+    touching = _touching_pairs(pos, r)
     report = {
         "particles": int(n),
         "porosity": float(1 - np.sum(4 / 3 * np.pi * r**3) / vol),
-        "coordination_number": float(2 * touching.sum() / n),
-        "bonds": int(bonded.sum()),
+        "coordination_number": float(2 * touching / n),
+        "bonds": int(bi.size),
         "floaters": int((counts < 3).sum()),
         "d_min_m": float(2 * r.min()),
         "d_max_m": float(2 * r.max()),

@@ -119,6 +119,7 @@ def of_spheres(p: Particles, w: Walls, dt) -> PairGeometry:
         overlap=jnp.where(valid_f, flat(overlap), -1.0), contact_point=flat(cp),
         r_min=flat(r), length=flat(r),
         du=jnp.where(valid_f[:, None], flat(du), 0.0), dtheta=jnp.where(valid_f[:, None], flat(dtheta), 0.0),
+        frame_twist=jnp.where(valid_f, 0.5 * jnp.sum(flat(dtheta) * flat(normal), axis=-1), 0.0),
     )
 
 

@@ -1,0 +1,94 @@
+"""Engine speed benchmark: a bonded cube under uniaxial loading (``python -m jaxdem bench``).
+
+The scene: N bonded spheres in a cube, lateral faces free, top and bottom platens moving
+towards each other at ``platen_velocity`` (m/s) each, local damping 0.7, the paper's
+micro-parameters. One compiled run of ``steps`` steps is timed after a warm-up run of the
+same length (which includes compilation).
+"""
+from __future__ import annotations
+
+import platform
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdem import genesis, io
+from jaxdem.params import MicroParams
+from jaxdem.run import _simulate_jit
+from jaxdem.step import SimState
+from jaxdem.timestep import critical_timestep
+
+CACHE = Path("results") / "samples"
+
+
+def uniaxial_platens(state: SimState, platen_velocity: float) -> SimState:
+    """Free lateral faces, z platens closing at ``platen_velocity`` m/s each."""
+    w = state.walls
+    dtype = w.position.dtype
+    active = jnp.array([False, False, False, False, True, True])
+    vel = jnp.array([0, 0, 0, 0, platen_velocity, -platen_velocity], dtype)
+    return state.replace(walls=w.replace(active=active, servo=jnp.zeros(6, bool), velocity=vel, initial=w.position))
+
+
+def cached_sample(n_particles: int, seed: int = 0, cache: Path = CACHE) -> genesis.Sample:
+    """Load the bonded cube of ``n_particles`` from the cache, generating it on a miss."""
+    path = Path(cache) / f"cube_N{n_particles}_seed{seed}.h5"
+    if path.is_file():
+        return io.load_sample(path)
+    s = genesis.generate(n_particles=n_particles, seed=seed)
+    io.save_sample(path, s)
+    return s
+
+
+def sample_from_packing(path) -> genesis.Sample:
+    """A sample from an .npz packing (``pos`` (N, 3) m, ``radius`` (N,) m, optional
+    ``box_lo``/``box_hi``, ``bond_gap``): bonds on pairs closer than bond_gap."""
+    d = np.load(path)
+    pos, r = d["pos"], d["radius"]
+    lo = d["box_lo"] if "box_lo" in d else pos.min(0) - r.max()
+    hi = d["box_hi"] if "box_hi" in d else pos.max(0) + r.max()
+    gap = float(d["bond_gap"]) if "bond_gap" in d else 0.01 * float(r.min())
+    bi, bj = genesis.bond_pairs(pos, r, gap)
+    return genesis.Sample(pos=pos, radius=r, box_lo=np.asarray(lo), box_hi=np.asarray(hi), bond_i=bi, bond_j=bj,
+                          bond_score=np.zeros(bi.size), seed=0, report={"packing": str(path)})
+
+
+def bench(
+    n_particles: int = 8000, steps: int = 1000, dtype: str = "float64", packing=None,
+    dt: float | None = None, platen_velocity: float = 0.05, seed: int = 0, record_every: int = 100,
+) -> dict:
+    dt_type = {"float64": jnp.float64, "float32": jnp.float32}[dtype]
+    sample = sample_from_packing(packing) if packing else cached_sample(n_particles, seed)
+    params = MicroParams()
+    state = uniaxial_platens(genesis.to_state(sample, params, dt_type), platen_velocity)
+    if dt is None:
+        dt = 0.8 * critical_timestep(state, params.model(1.0, dt_type))
+    model = params.model(dt, dt_type)
+    record_every = min(record_every, steps)
+    n_rec = max(1, steps // record_every)
+    t0 = time.perf_counter()
+    warm, _ = _simulate_jit(state, model, n_rec, record_every)
+    jax.block_until_ready(warm)
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    out, rec = _simulate_jit(warm, model, n_rec, record_every)
+    jax.block_until_ready(out)
+    run_s = time.perf_counter() - t0
+    n_steps = n_rec * record_every
+    contacts = int(np.sum(np.asarray(out.nlist.valid)))
+    return {
+        "particles": sample.n_particles,
+        "contacts": contacts,
+        "bonds": sample.n_bonds,
+        "steps": n_steps,
+        "dt_s": float(dt),
+        "compile_s": compile_s,
+        "run_s": run_s,
+        "particle_steps_per_s": sample.n_particles * n_steps / run_s,
+        "device": f"{jax.devices()[0].platform}:{jax.devices()[0].device_kind} ({platform.processor() or platform.machine()})",
+        "dtype": dtype,
+        "overflow": bool(out.nlist.overflow),
+    }
