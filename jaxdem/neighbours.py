@@ -1,0 +1,449 @@
+"""Fixed-capacity neighbour list (jax-md style): cell-list build, skin, overflow flag.
+
+A list holds every pair (i, j), i < j, with centre distance < R_i + R_j + skin, in
+P slots sorted by the pair key ``i * N + j`` (valid slots first). Shapes are static,
+so ``build``/``update`` run inside ``jit``; sizes are chosen on the host by
+``allocate`` and enlarged by ``grow``.
+
+Overflow is never silent: ``build`` always counts every candidate pair and sets the
+sticky ``overflow`` flag when the pairs exceed P, when a cell holds more particles
+than its capacity, or when the radii have grown so that a cell is narrower than the
+largest cutoff. The valid slots are then a subset of the true pairs. The engine
+checks the flag on the host between jitted chunks, calls ``grow`` and reruns the
+chunk from its saved start.
+
+Cells: a fixed grid (origin, cell size >= the largest cutoff) set on the host.
+Particles outside it (drifting out, box growing) are clamped into the edge cells.
+This stays correct because clamping is monotone and 1-Lipschitz on cell indices: two
+particles closer than a cell size have indices differing by at most one on each
+axis before clamping, hence also after. It only crowds the edge cells, which the
+cell-capacity check catches.
+
+Per-pair history (shear forces, bond state: any pytree with leading axis P) follows
+the pairs across rebuilds by key (``remap_history``).
+"""
+from __future__ import annotations
+
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdem._pytree import pytree_dataclass, static_field
+
+# Relative margin of the cell size over the largest cutoff, so that rounding in the
+# cell index (about eps * index, below 1e-4 in float32 up to 1000 cells a side)
+# never separates two particles closer than the cutoff by two cells.
+_CELL_MARGIN = 1e-3
+# Bound on the number of cells per particle (dilute samples in a large box).
+_CELLS_PER_PARTICLE = 8
+
+
+@pytree_dataclass
+class NeighbourList:
+    """Candidate pairs of N spheres in P fixed slots.
+
+    Fields (shape, SI units):
+      i, j:            (P,) int32   pair indices, i < j (0 in padded slots)
+      valid:           (P,) bool    slot holds a pair; valid slots come first
+      n_pairs:         () int32     pairs found at the last build (may exceed P)
+      overflow:        () bool      sticky: some build lost pairs (pairs > P, a cell over
+                                    capacity, or a cell narrower than the cutoff)
+      ref_pos:         (N, 3) m     positions at the last build
+      ref_radius:      (N,) m       radii at the last build
+      skin:            () m         distance added to R_i + R_j
+      origin:          (3,) m       lower corner of the cell grid
+      cell_size:       (3,) m       cell edge lengths
+      peak_pairs:      () int32     most pairs any build has found since allocation
+      peak_candidates: () int32     most candidates any build found for one particle
+      grid_dims:          static (nx, ny, nz) cells
+      candidate_capacity: static int, candidate slots per particle (the particles in
+                          its own and 13 forward neighbour cells; plays the part of a
+                          cell capacity without padding every cell)
+    Slots are ordered by ``pair_keys``; P is ``capacity``.
+    """
+
+    i: jnp.ndarray
+    j: jnp.ndarray
+    valid: jnp.ndarray
+    n_pairs: jnp.ndarray
+    overflow: jnp.ndarray
+    ref_pos: jnp.ndarray
+    ref_radius: jnp.ndarray
+    skin: jnp.ndarray
+    origin: jnp.ndarray
+    cell_size: jnp.ndarray
+    peak_pairs: jnp.ndarray
+    peak_candidates: jnp.ndarray
+    grid_dims: tuple = static_field()
+    candidate_capacity: int = static_field()
+
+    @property
+    def capacity(self) -> int:
+        """P, the number of pair slots."""
+        return self.i.shape[0]
+
+    @property
+    def n_particles(self) -> int:
+        return self.ref_pos.shape[0]
+
+
+def pair_keys(nl: NeighbourList) -> jnp.ndarray:
+    """(P,) int64 sort keys ``i * N + j``; padded slots get N * N, above any real key."""
+    n = nl.n_particles
+    key = nl.i.astype(jnp.int64) * n + nl.j.astype(jnp.int64)
+    return jnp.where(nl.valid, key, jnp.int64(n) * n)
+
+
+def _cell_coords(pos, origin, cell_size, dims):
+    """(N, 3) int32 cell indices, clamped into the grid (see module docstring)."""
+    hi = jnp.asarray(dims, pos.dtype) - 1
+    c = jnp.clip(jnp.floor((pos - origin) / cell_size), 0, hi)  # clip in float: no int overflow
+    return jnp.clip(c.astype(jnp.int32), 0, jnp.asarray(dims, jnp.int32) - 1)
+
+
+def _linear(coords, dims):
+    return (coords[..., 0] * dims[1] + coords[..., 1]) * dims[2] + coords[..., 2]
+
+
+def _ranges(pos, origin, cell_size, dims):
+    """Cell-sorted order and, per sorted particle, the 5 index ranges it searches.
+
+    Particles are sorted by cell, z fastest, so three cells stacked along z are one
+    contiguous run. The half shell of 13 forward neighbour cells plus the own cell is
+    then: the run from just after the particle to the end of cell z+1 of its own
+    column, and the runs z-1..z+1 of the 4 forward columns (dx, dy) > (0, 0). Each
+    unordered pair is met once. Returns (order (N,), lo (N, 5), hi (N, 5)) in sorted
+    indices; n_candidates = sum(hi - lo) per particle.
+    """
+    n = pos.shape[0]
+    nx, ny, nz = dims
+    coords = _cell_coords(pos, origin, cell_size, dims)
+    order = jnp.argsort(_linear(coords, dims), stable=True).astype(jnp.int32)
+    c = coords[order]
+    start = jnp.searchsorted(_linear(c, dims), jnp.arange(nx * ny * nz + 1, dtype=jnp.int32)).astype(jnp.int32)
+    x, y, z = c[:, 0], c[:, 1], c[:, 2]
+    z_lo, z_hi = jnp.maximum(z - 1, 0), jnp.minimum(z + 1, nz - 1)
+    los = [jnp.arange(1, n + 1, dtype=jnp.int32)]
+    his = [start[_linear(jnp.stack([x, y, z_hi], -1), dims) + 1]]
+    for dx, dy in ((0, 1), (1, -1), (1, 0), (1, 1)):
+        cx, cy = x + dx, y + dy
+        inside = (cx < nx) & (cy >= 0) & (cy < ny)
+        cx, cy = jnp.minimum(cx, nx - 1), jnp.clip(cy, 0, ny - 1)
+        lo = start[_linear(jnp.stack([cx, cy, z_lo], -1), dims)]
+        hi = start[_linear(jnp.stack([cx, cy, z_hi], -1), dims) + 1]
+        los.append(jnp.where(inside, lo, 0))
+        his.append(jnp.where(inside, hi, 0))
+    return order, jnp.stack(los, -1), jnp.stack(his, -1)
+
+
+def _scan_pairs(pos, radius, skin, origin, cell_size, dims, cap):
+    """Up to ``cap`` candidates per particle in its half shell, tested against the cutoff.
+
+    Returns (order (N,) cell-sorted particle indices, other (N, cap) sorted index of
+    the partner of sorted particle s, close (N, cap) bool within cutoff,
+    most () int32 largest number of candidates of any particle).
+    """
+    order, lo, hi = _ranges(pos, origin, cell_size, dims)
+    length = hi - lo
+    offset = jnp.cumsum(length, axis=1) - length
+    most = jnp.max(jnp.sum(length, axis=1))
+    m = jnp.arange(cap, dtype=jnp.int32)[None, :, None]
+    hit = (m >= offset[:, None, :]) & (m < (offset + length)[:, None, :])
+    other = jnp.sum(jnp.where(hit, lo[:, None, :] + m - offset[:, None, :], 0), axis=-1)  # (N, cap)
+    real = jnp.any(hit, axis=-1)
+    ps, rs = pos[order], radius[order]
+    d = ps[other] - ps[:, None, :]
+    cut = rs[:, None] + rs[other] + skin
+    close = real & (jnp.sum(d * d, axis=-1) < cut * cut)
+    return order, other, close, most.astype(jnp.int32)
+
+
+def _first_at_least(w, row, target):
+    """Smallest t with w[row, t] >= target, for rows of w non-decreasing (binary search)."""
+    lo = jnp.zeros_like(row)
+    hi = jnp.full_like(row, w.shape[1])
+    for _ in range(max(1, int(w.shape[1]).bit_length())):
+        mid = (lo + hi) // 2
+        go = w[row, jnp.minimum(mid, w.shape[1] - 1)] < target
+        lo, hi = jnp.where(go, mid + 1, lo), jnp.where(go, hi, mid)
+    return lo
+
+
+@jax.jit
+def build(nl: NeighbourList, pos: jnp.ndarray, radius: jnp.ndarray) -> NeighbourList:
+    """Rebuild the list at ``pos`` (N, 3) m with ``radius`` (N,) m, same capacities.
+
+    Every pair with distance < R_i + R_j + skin is counted (``n_pairs``); the first P
+    by key fill the slots. ``overflow`` is set (and stays set) if any were lost.
+    Cost and memory are O(N * candidate_capacity).
+    """
+    n = pos.shape[0]
+    cap_p = nl.capacity
+    order, other, close, most = _scan_pairs(
+        pos, radius, nl.skin, nl.origin, nl.cell_size, nl.grid_dims, nl.candidate_capacity
+    )
+    # Compaction without scatter: prefix counts (per row, then within rows) and
+    # binary searches find the candidate that fills each slot.
+    within = jax.lax.associative_scan(jnp.add, close.astype(jnp.int32), axis=1)
+    upto = jax.lax.associative_scan(jnp.add, within[:, -1])
+    n_pairs = upto[-1]
+    k = jnp.arange(cap_p, dtype=jnp.int32)
+    row = jnp.minimum(jnp.searchsorted(upto, k, side="right"), n - 1).astype(jnp.int32)
+    rank = k - (upto[row] - within[row, -1])
+    col = jnp.minimum(_first_at_least(within, row, rank + 1), nl.candidate_capacity - 1)
+    a, b = order[row], order[other[row, col]]
+    lo, hi = jnp.minimum(a, b), jnp.maximum(a, b)
+    sentinel = jnp.int64(n) * n
+    key = jnp.where(k < n_pairs, lo.astype(jnp.int64) * n + hi, sentinel)
+    key = jnp.sort(key)
+    valid = key < sentinel
+    i = jnp.where(valid, key // n, 0).astype(jnp.int32)
+    j = jnp.where(valid, key % n, 0).astype(jnp.int32)
+    cutoff = 2.0 * jnp.max(radius) + nl.skin
+    too_wide = cutoff * (1.0 + 0.5 * _CELL_MARGIN) > jnp.min(nl.cell_size)
+    lost = (n_pairs > cap_p) | (most > nl.candidate_capacity) | too_wide
+    return nl.replace(
+        i=i, j=j, valid=valid, n_pairs=n_pairs, overflow=nl.overflow | lost,
+        ref_pos=pos, ref_radius=radius,
+        peak_pairs=jnp.maximum(nl.peak_pairs, n_pairs),
+        peak_candidates=jnp.maximum(nl.peak_candidates, most),
+    )
+
+
+@jax.jit
+def needs_rebuild(nl: NeighbourList, pos: jnp.ndarray, radius: jnp.ndarray | None = None) -> jnp.ndarray:
+    """() bool: some particle moved (plus grew, if ``radius`` is given) more than skin / 2.
+
+    Below that, every pair that touches is still in the list: a pair can close by at
+    most the sum of both particles' displacements and radius growths.
+    """
+    move = jnp.sqrt(jnp.sum((pos - nl.ref_pos) ** 2, axis=-1))
+    if radius is not None:
+        move = move + jnp.maximum(radius - nl.ref_radius, 0.0)
+    return jnp.max(move) > 0.5 * nl.skin
+
+
+def remap_history(old_nl: NeighbourList, new_nl: NeighbourList, history):
+    """Carry per-pair history from ``old_nl``'s slots to ``new_nl``'s, matched by pair key.
+
+    ``history`` is any pytree whose leaves have leading axis ``old_nl.capacity``. A pair
+    in both lists keeps its values, a new pair gets zeros, a vanished pair is dropped.
+    The two lists may have different capacities (after ``grow``). Jit-able.
+    """
+    if old_nl.n_particles != new_nl.n_particles:
+        raise ValueError(
+            f"remap_history: lists are for {old_nl.n_particles} and {new_nl.n_particles} particles"
+        )
+    p_old = old_nl.capacity
+    for leaf in jax.tree_util.tree_leaves(history):
+        if jnp.ndim(leaf) == 0 or jnp.shape(leaf)[0] != p_old:
+            raise ValueError(
+                f"remap_history: history leaf of shape {jnp.shape(leaf)} lacks leading axis P = {p_old}"
+            )
+    k_old, k_new = pair_keys(old_nl), pair_keys(new_nl)
+    at = jnp.minimum(jnp.searchsorted(k_old, k_new), p_old - 1)
+    found = new_nl.valid & (k_old[at] == k_new)
+
+    def carry(leaf):
+        leaf = jnp.asarray(leaf)
+        mask = found.reshape((-1,) + (1,) * (leaf.ndim - 1))
+        return jnp.where(mask, leaf[at], jnp.zeros((), leaf.dtype))
+
+    return jax.tree_util.tree_map(carry, history)
+
+
+@jax.jit
+def update(nl: NeighbourList, pos: jnp.ndarray, radius: jnp.ndarray, history):
+    """Rebuild if ``needs_rebuild`` (radius growth included) and remap ``history``.
+
+    Returns (nl, history). Under ``lax.cond``: only the displacement check runs when no
+    rebuild is needed. Check ``nl.overflow`` on the host afterwards.
+    """
+
+    def rebuild(_):
+        new = build(nl, pos, radius)
+        return new, remap_history(nl, new, history)
+
+    return jax.lax.cond(needs_rebuild(nl, pos, radius), rebuild, lambda _: (nl, history), None)
+
+
+# ---------------------------------------------------------------- host side
+
+
+def _host_inputs(pos, radius, where: str):
+    pos = np.asarray(pos)
+    radius = np.asarray(radius)
+    if pos.ndim != 2 or pos.shape[1] != 3 or pos.shape[0] < 1:
+        raise ValueError(f"{where}: pos must have shape (N, 3) with N >= 1, got {pos.shape}")
+    if radius.shape != (pos.shape[0],):
+        raise ValueError(f"{where}: radius must have shape ({pos.shape[0]},), got {radius.shape}")
+    if not np.all(np.isfinite(pos)):
+        raise ValueError(f"{where}: pos has non-finite values")
+    if not np.all(np.isfinite(radius) & (radius > 0)):
+        raise ValueError(f"{where}: radius must be finite and > 0, min is {radius.min()!r}")
+    return pos, radius
+
+
+def _grid(lo, hi, cutoff, n):
+    """Cells of edge >= cutoff (with margin) covering [lo, hi], at most ~8 per particle."""
+    extent = np.maximum(hi - lo, 0.0)
+    edge = cutoff * (1.0 + _CELL_MARGIN)
+    dims = np.maximum(np.floor(extent / edge), 1).astype(np.int64)
+    limit = max(_CELLS_PER_PARTICLE * n, 27)
+    while np.prod(dims) > limit:
+        shrink = (np.prod(dims) / limit) ** (1.0 / 3.0)
+        dims = np.maximum(np.floor(dims / max(shrink, 1.01)), 1).astype(np.int64)
+    cell = np.maximum(extent / dims, edge)
+    return tuple(int(d) for d in dims), cell
+
+
+@functools.partial(jax.jit, static_argnames=("dims",))
+def _most_candidates(pos, origin, cell, dims):
+    _, lo, hi = _ranges(pos, origin, cell, dims)
+    return jnp.max(jnp.sum(hi - lo, axis=1))
+
+
+@functools.partial(jax.jit, static_argnames=("dims", "cap"))
+def _count_pairs(pos, radius, skin, origin, cell, dims, cap):
+    return jnp.sum(_scan_pairs(pos, radius, skin, origin, cell, dims, cap)[2], dtype=jnp.int32)
+
+
+class _Sizer:
+    """Host-side counts for one configuration in the list's dtype."""
+
+    def __init__(self, pos, radius, skin, origin, cell, dims):
+        dt = pos.dtype
+        self.args = (jnp.asarray(pos), jnp.asarray(radius, dt), jnp.asarray(skin, dt))
+        self.grid = (jnp.asarray(origin, dt), jnp.asarray(cell, dt))
+        self.dims = dims
+
+    def most_candidates(self) -> int:
+        return int(_most_candidates(self.args[0], *self.grid, self.dims))
+
+    def pairs(self, cap: int) -> int:
+        return int(_count_pairs(*self.args, *self.grid, self.dims, cap))
+
+
+def _new_list(pos, radius, skin, origin, cell, dims, cand_cap, pair_cap) -> NeighbourList:
+    dt = pos.dtype
+    template = NeighbourList(
+        i=jnp.zeros(pair_cap, jnp.int32), j=jnp.zeros(pair_cap, jnp.int32),
+        valid=jnp.zeros(pair_cap, bool), n_pairs=jnp.int32(0), overflow=jnp.array(False),
+        ref_pos=jnp.asarray(pos), ref_radius=jnp.asarray(radius, dt), skin=jnp.asarray(skin, dt),
+        origin=jnp.asarray(origin, dt), cell_size=jnp.asarray(cell, dt),
+        peak_pairs=jnp.int32(0), peak_candidates=jnp.int32(0),
+        grid_dims=dims, candidate_capacity=int(cand_cap),
+    )
+    return build(template, jnp.asarray(pos), jnp.asarray(radius, dt))
+
+
+def allocate(
+    pos,
+    radius,
+    skin: float,
+    box_lo,
+    box_hi,
+    capacity_factor: float = 1.5,
+    *,
+    max_radius: float | None = None,
+    pair_capacity: int | None = None,
+    candidate_capacity: int | None = None,
+) -> NeighbourList:
+    """Size and build a list on the host (not jitted).
+
+    Args:
+      pos: (N, 3) m positions; its dtype (float64 or float32) is kept.
+      radius: (N,) m radii.
+      skin: m, added to R_i + R_j; rebuilds happen after a displacement of skin / 2.
+      box_lo, box_hi: (3,) m corners of the region to grid (joined with the particles'
+        bounding box); particles that later leave it go to the edge cells.
+      capacity_factor: >= 1, margin of the pair and candidate capacities over the
+        counts of this configuration.
+      max_radius: m, size the cells for radii that will grow up to this (genesis).
+      pair_capacity, candidate_capacity: exact capacities instead of the sized ones.
+    """
+    pos, radius = _host_inputs(pos, radius, "allocate")
+    if not (np.isfinite(skin) and skin >= 0):
+        raise ValueError(f"allocate: skin must be finite and >= 0, got {skin!r}")
+    if not capacity_factor >= 1:
+        raise ValueError(f"allocate: capacity_factor must be >= 1, got {capacity_factor!r}")
+    lo, hi = np.asarray(box_lo, np.float64), np.asarray(box_hi, np.float64)
+    if lo.shape != (3,) or hi.shape != (3,) or not np.all(np.isfinite(lo) & np.isfinite(hi) & (hi >= lo)):
+        raise ValueError(f"allocate: need finite box_lo <= box_hi of shape (3,), got {lo} and {hi}")
+    for name, v in (("pair_capacity", pair_capacity), ("candidate_capacity", candidate_capacity)):
+        if v is not None and (int(v) != v or v < 1):
+            raise ValueError(f"allocate: {name} must be a positive integer, got {v!r}")
+    if not jax.config.jax_enable_x64:
+        raise ValueError("allocate: pair keys need int64: import jaxdem (it enables x64) first")
+    r_cut = max(float(radius.max()), float(max_radius or 0.0))
+    lo = np.minimum(lo, pos.min(axis=0))
+    hi = np.maximum(hi, pos.max(axis=0))
+    dims, cell = _grid(lo, hi, 2.0 * r_cut + skin, len(pos))
+    sizer = _Sizer(pos, radius, skin, lo, cell, dims)
+    if candidate_capacity:
+        c_cap = int(candidate_capacity)
+    else:
+        most = sizer.most_candidates()
+        c_cap = max(math.ceil(capacity_factor * most), most + 1)
+    p_cap = int(pair_capacity) if pair_capacity else max(math.ceil(capacity_factor * sizer.pairs(c_cap)), 16)
+    return _new_list(pos, radius, skin, lo, cell, dims, c_cap, p_cap)
+
+
+def grow(nl: NeighbourList, pos, radius, factor: float = 2.0) -> NeighbourList:
+    """A larger list, built at ``pos``/``radius``, for use after ``nl.overflow`` (host side).
+
+    Each capacity that was short (at the peaks recorded since allocation or at
+    ``pos``) becomes ``factor`` times what was needed; a grid whose cells are narrower
+    than the cutoff of ``radius`` is redrawn. If nothing was short, the pair capacity
+    is multiplied by ``factor``. The result has ``overflow`` False: rebuild it at the
+    chunk's saved start with ``build`` and carry history with ``remap_history``.
+    """
+    pos, radius = _host_inputs(pos, radius, "grow")
+    if pos.shape[0] != nl.n_particles:
+        raise ValueError(f"grow: pos has {pos.shape[0]} particles, the list {nl.n_particles}")
+    if not factor > 1:
+        raise ValueError(f"grow: factor must be > 1, got {factor!r}")
+    pos = pos.astype(np.asarray(nl.ref_pos).dtype)
+    skin = float(nl.skin)
+    origin, cell, dims = np.asarray(nl.origin, np.float64), np.asarray(nl.cell_size, np.float64), nl.grid_dims
+    c_cap, p_cap = nl.candidate_capacity, nl.capacity
+    cutoff = 2.0 * float(radius.max()) + skin
+    changed = False
+    if cutoff * (1.0 + 0.5 * _CELL_MARGIN) > cell.min():
+        hi = np.maximum(origin + cell * np.asarray(dims), pos.max(axis=0))
+        origin = np.minimum(origin, pos.min(axis=0))
+        dims, cell = _grid(origin, hi, cutoff, len(pos))
+        changed = True
+    sizer = _Sizer(pos, radius, skin, origin, cell, dims)
+    # Peaks from another grid do not apply to a redrawn one.
+    need_c = max(0 if changed else int(nl.peak_candidates), sizer.most_candidates())
+    if need_c > c_cap:
+        c_cap, changed = math.ceil(factor * need_c), True
+    need_p = max(int(nl.peak_pairs), sizer.pairs(c_cap))
+    if need_p > p_cap:
+        p_cap, changed = math.ceil(factor * need_p), True
+    if not changed:
+        p_cap = math.ceil(factor * p_cap)
+    return _new_list(pos, radius, skin, origin, cell, dims, c_cap, p_cap)
+
+
+def brute_force_pairs(pos, radius, skin: float) -> set[tuple[int, int]]:
+    """Reference: every (i, j), i < j, with distance < R_i + R_j + skin, in float64 numpy.
+
+    O(N^2) time, blocks of rows keep memory O(N); for tests.
+    """
+    pos = np.asarray(pos, np.float64)
+    radius = np.asarray(radius, np.float64)
+    out: set[tuple[int, int]] = set()
+    block = 256
+    for start in range(0, len(pos), block):
+        stop = min(start + block, len(pos))
+        d2 = np.sum((pos[start:stop, None, :] - pos[None, :, :]) ** 2, axis=-1)
+        cut = radius[start:stop, None] + radius[None, :] + skin
+        rows = np.arange(start, stop)[:, None]
+        ii, jj = np.nonzero((d2 < cut * cut) & (np.arange(len(pos))[None, :] > rows))
+        out.update(zip((ii + start).tolist(), jj.tolist()))
+    return out
