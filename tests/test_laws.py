@@ -189,8 +189,8 @@ def test_shear_history_rotates_with_a_rigidly_rotating_pair(law):
     stored = h.shear[:, 0] if law == "contact" else h.bending_moment[:, 0]
     before = np.asarray(hist.shear[0] if law == "contact" else hist.bending_moment[0])
     expect = rotate(before[None], unit, angle)[0]
-    # projection + twist is exact to first order per step: error ~ angle * w dt = 5e-4
-    tol = 2e-3 * np.linalg.norm(before)
+    # projection + twist: first order per step; measured error 5e-5 of |F_s| after 0.5 rad
+    tol = 5e-4 * np.linalg.norm(before)
     np.testing.assert_allclose(stored[-1], expect, atol=tol)
     np.testing.assert_allclose(f.force[-1, 0], rotate(f0.force[-1:, 0], unit, angle)[0],
                                atol=2e-3 * np.linalg.norm(f0.force[-1, 0]))
@@ -401,7 +401,7 @@ def test_smooth_softening_follows_its_closed_form_and_converges_to_brittle():
     brittle_break = opening[int(np.argmax(np.asarray(hb.intact[:, 0]) == 0))]
     peak_err, break_err = [], []
     for eps in (0.2, 0.05, 0.0125):
-        _, (f, h, _) = smooth_tension(eps, steps, dd, sigma_c)
+        hist, (f, h, _) = smooth_tension(eps, steps, dd, sigma_c)
         x = kn * opening / sigma_c
         s = np.clip((x - 1) / eps, 0, 1)
         intact = 1 - s * s * (3 - 2 * s)
@@ -409,7 +409,9 @@ def test_smooth_softening_follows_its_closed_form_and_converges_to_brittle():
         np.testing.assert_allclose(f.force[:, 0], -(intact * kn * area * opening)[:, None] * N_DIR,
                                    rtol=1e-9, atol=1e-9 * sigma_c * area)
         peak = float(np.max(np.linalg.norm(f.force[:, 0], axis=-1)))
-        broke = opening[int(np.argmax(np.asarray(h.intact[:, 0]) == 0))]
+        k_break = int(np.argmax(np.asarray(h.intact[:, 0]) == 0))
+        broke = opening[k_break]
+        assert int(hist.break_step[0]) == k_break and int(hist.break_mode[0]) == pb.MODE_TENSILE
         # continuous peak: 1 + eps^2/12 + O(eps^3) times sigma_c A_bar, at an opening of
         # (1 + eps^2/6) delta_c; the steps resolve it to dd / delta_c
         res = 2 * dd / delta_c
