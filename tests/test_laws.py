@@ -368,10 +368,10 @@ def test_bond_moment_contributes_to_edge_stress_with_beta(kind, beta):
 
 
 def test_bond_tensile_wins_when_both_criteria_trip_in_one_step():
-    """Pure bending with beta = 1 and the same strength for both: the twist-free load
-    gives tau_bar = 0, so add a shear slide that reaches c in the same step."""
+    """Bending (tensile edge stress) and a shear slide, with strengths set so that both
+    criteria are first met in the same step (step 20): logged as tensile."""
     w = 50.0
-    rb, area, inertia, _, kn, ks = bond_section()
+    rb, _, _, _, kn, ks = bond_section()
     steps = 40
     # j spins at 2w, i at 0 about A_PERP: relative rotation 2 w dt, slide w dt * 2R per step
     pos, vel, om = motion(steps, w_j=2 * w * A_PERP)
