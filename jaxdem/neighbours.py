@@ -121,7 +121,9 @@ def _ranges(pos, origin, cell_size, dims):
     n = pos.shape[0]
     nx, ny, nz = dims
     coords = _cell_coords(pos, origin, cell_size, dims)
-    order = jnp.argsort(_linear(coords, dims), stable=True).astype(jnp.int32)
+    # One int64 key sort (cell, then index) is much faster on CPU than an argsort.
+    key = jnp.sort(_linear(coords, dims).astype(jnp.int64) * n + jnp.arange(n))
+    order = (key % n).astype(jnp.int32)
     c = coords[order]
     start = jnp.searchsorted(_linear(c, dims), jnp.arange(nx * ny * nz + 1, dtype=jnp.int32)).astype(jnp.int32)
     x, y, z = c[:, 0], c[:, 1], c[:, 2]
@@ -139,36 +141,62 @@ def _ranges(pos, origin, cell_size, dims):
     return order, jnp.stack(los, -1), jnp.stack(his, -1)
 
 
+def _nth_candidate(lo, hi, m):
+    """Sorted index of candidate ``m`` of a particle whose runs are ``lo``, ``hi`` (..., 5).
+
+    Returns (index, real: m is below the candidate count, count) broadcast over m.
+    """
+    index = jnp.zeros(jnp.broadcast_shapes(lo.shape[:-1], jnp.shape(m)), jnp.int32)
+    real = jnp.zeros(index.shape, bool)
+    start = jnp.zeros(lo.shape[:-1], jnp.int32)
+    for q in range(lo.shape[-1]):  # the runs laid end to end
+        length = hi[..., q] - lo[..., q]
+        in_q = (m >= start) & (m < start + length)
+        index = jnp.where(in_q, lo[..., q] + m - start, index)
+        real = real | in_q
+        start = start + length
+    return index, real, start
+
+
 def _scan_pairs(pos, radius, skin, origin, cell_size, dims, cap):
     """Up to ``cap`` candidates per particle in its half shell, tested against the cutoff.
 
-    Returns (order (N,) cell-sorted particle indices, other (N, cap) sorted index of
-    the partner of sorted particle s, close (N, cap) bool within cutoff,
-    most () int32 largest number of candidates of any particle).
+    Returns (order (N,) cell-sorted particle indices, lo, hi (N, 5) its runs,
+    close (N, cap) bool: candidate within cutoff, most () int32 largest number of
+    candidates of any particle).
     """
     order, lo, hi = _ranges(pos, origin, cell_size, dims)
-    length = hi - lo
-    offset = jnp.cumsum(length, axis=1) - length
-    most = jnp.max(jnp.sum(length, axis=1))
-    m = jnp.arange(cap, dtype=jnp.int32)[None, :, None]
-    hit = (m >= offset[:, None, :]) & (m < (offset + length)[:, None, :])
-    other = jnp.sum(jnp.where(hit, lo[:, None, :] + m - offset[:, None, :], 0), axis=-1)  # (N, cap)
-    real = jnp.any(hit, axis=-1)
-    ps, rs = pos[order], radius[order]
-    d = ps[other] - ps[:, None, :]
+    m = jnp.arange(cap, dtype=jnp.int32)[None, :]
+    other, real, count = _nth_candidate(lo[:, None, :], hi[:, None, :], m)
+    # Coordinates as separate arrays: gathers of (N, 3) rows are slow on CPU.
+    x, y, z = (pos[order, k] for k in range(3))
+    rs = radius[order]
+    dx, dy, dz = x[other] - x[:, None], y[other] - y[:, None], z[other] - z[:, None]
     cut = rs[:, None] + rs[other] + skin
-    close = real & (jnp.sum(d * d, axis=-1) < cut * cut)
-    return order, other, close, most.astype(jnp.int32)
+    close = real & (dx * dx + dy * dy + dz * dz < cut * cut)
+    return order, lo, hi, close, jnp.max(count).astype(jnp.int32)
 
 
-def _first_at_least(w, row, target):
-    """Smallest t with w[row, t] >= target, for rows of w non-decreasing (binary search)."""
-    lo = jnp.zeros_like(row)
-    hi = jnp.full_like(row, w.shape[1])
-    for _ in range(max(1, int(w.shape[1]).bit_length())):
+def _pack_bits(close):
+    """(N, C) bool -> (N, W) uint32 words, bit b of word w is column 32 w + b."""
+    words = []
+    for w in range(0, close.shape[1], 32):  # slices, not pad + reshape: that breaks fusion
+        part = close[:, w : w + 32]
+        bits = jnp.left_shift(jnp.uint32(1), jnp.arange(part.shape[1], dtype=jnp.uint32))
+        words.append(jnp.sum(jnp.where(part, bits, jnp.uint32(0)), axis=-1, dtype=jnp.uint32))
+    return jnp.stack(words, axis=-1)
+
+
+def _select_bit(word, rank):
+    """Position of the set bit of ``word`` (uint32) with ``rank`` set bits below it."""
+    lo = jnp.zeros(word.shape, jnp.int32)
+    hi = jnp.full(word.shape, 31, jnp.int32)
+    for _ in range(5):
         mid = (lo + hi) // 2
-        go = w[row, jnp.minimum(mid, w.shape[1] - 1)] < target
-        lo, hi = jnp.where(go, mid + 1, lo), jnp.where(go, hi, mid)
+        below = jnp.where(mid >= 31, jnp.uint32(0xFFFFFFFF),
+                          jnp.left_shift(jnp.uint32(1), (mid + 1).astype(jnp.uint32)) - jnp.uint32(1))
+        enough = jax.lax.population_count(word & below).astype(jnp.int32) > rank
+        lo, hi = jnp.where(enough, lo, mid + 1), jnp.where(enough, mid, hi)
     return lo
 
 
@@ -182,22 +210,35 @@ def build(nl: NeighbourList, pos: jnp.ndarray, radius: jnp.ndarray) -> Neighbour
     """
     n = pos.shape[0]
     cap_p = nl.capacity
-    order, other, close, most = _scan_pairs(
+    order, lo, hi, close, most = _scan_pairs(
         pos, radius, nl.skin, nl.origin, nl.cell_size, nl.grid_dims, nl.candidate_capacity
     )
-    # Compaction without scatter: prefix counts (per row, then within rows) and
-    # binary searches find the candidate that fills each slot.
-    within = jax.lax.associative_scan(jnp.add, close.astype(jnp.int32), axis=1)
-    upto = jax.lax.associative_scan(jnp.add, within[:, -1])
+    # Compaction without a scatter or a long prefix sum: the close flags are packed
+    # into bit words; slot k finds its row by a binary search on the row counts, then
+    # its word and bit by popcounts.
+    words = _pack_bits(close)
+    per_word = jax.lax.population_count(words).astype(jnp.int32)
+    per_row = jnp.sum(per_word, axis=1)
+    upto = jnp.cumsum(per_row)
     n_pairs = upto[-1]
     k = jnp.arange(cap_p, dtype=jnp.int32)
     row = jnp.minimum(jnp.searchsorted(upto, k, side="right"), n - 1).astype(jnp.int32)
-    rank = k - (upto[row] - within[row, -1])
-    col = jnp.minimum(_first_at_least(within, row, rank + 1), nl.candidate_capacity - 1)
-    a, b = order[row], order[other[row, col]]
-    lo, hi = jnp.minimum(a, b), jnp.maximum(a, b)
+    rank = k - (upto[row] - per_row[row])
+    word = jnp.zeros(cap_p, jnp.uint32)
+    col = jnp.zeros(cap_p, jnp.int32)
+    before = jnp.zeros(cap_p, jnp.int32)
+    for w in range(words.shape[1]):
+        count = per_word[row, w]
+        here = (rank >= before) & (rank < before + count)
+        word = jnp.where(here, words[row, w], word)
+        col = jnp.where(here, 32 * w, col)
+        rank = jnp.where(here, rank - before, rank)
+        before = jnp.where(here, jnp.int32(2**30), before + count)
+    col = jnp.minimum(col + _select_bit(word, rank), nl.candidate_capacity - 1)
+    a, b = order[row], order[_nth_candidate(lo[row], hi[row], col)[0]]
+    first, second = jnp.minimum(a, b), jnp.maximum(a, b)
     sentinel = jnp.int64(n) * n
-    key = jnp.where(k < n_pairs, lo.astype(jnp.int64) * n + hi, sentinel)
+    key = jnp.where(k < n_pairs, first.astype(jnp.int64) * n + second, sentinel)
     key = jnp.sort(key)
     valid = key < sentinel
     i = jnp.where(valid, key // n, 0).astype(jnp.int32)
@@ -308,7 +349,7 @@ def _most_candidates(pos, origin, cell, dims):
 
 @functools.partial(jax.jit, static_argnames=("dims", "cap"))
 def _count_pairs(pos, radius, skin, origin, cell, dims, cap):
-    return jnp.sum(_scan_pairs(pos, radius, skin, origin, cell, dims, cap)[2], dtype=jnp.int32)
+    return jnp.sum(_scan_pairs(pos, radius, skin, origin, cell, dims, cap)[3], dtype=jnp.int32)
 
 
 class _Sizer:
