@@ -166,6 +166,7 @@ def generate(
     growth_increments: int = 12,
     relax_steps: int = 400,
     servo_max_steps: int = 20000,
+    floater_rounds: int = 4,
     dtype=jnp.float64,
     verbose: bool = False,
 ) -> Sample:
@@ -198,25 +199,31 @@ def generate(
         state, _ = run(state, model, relax_steps, record_every=relax_steps // 4, chunk_records=4)
         total += relax_steps
     # Isotropic servo stage to iso_stress.
-    w = state.walls.replace(servo=jnp.ones(6, bool), target_stress=jnp.full(6, iso_stress, dtype),
-                            max_speed=jnp.asarray(0.05, dtype))
-    state = state.replace(walls=w)
     dt_crit = critical_timestep(state, model)
     if dt > 0.9 * dt_crit:
-        model = model.replace(dt=jnp.asarray(0.5 * dt_crit, dtype))
+        dt = 0.5 * dt_crit
+        model = model.replace(dt=jnp.asarray(dt, dtype))
+    # Walls may move 0.05 % of the smallest radius per step (faster gives looser packings).
+    w = state.walls.replace(servo=jnp.ones(6, bool), target_stress=jnp.full(6, iso_stress, dtype),
+                            max_speed=jnp.asarray(5e-4 * float(np.min(r_final)) / dt, dtype))
+    state = state.replace(walls=w)
 
     def settled(s, h):
-        sig = h["wall_stress"][-1]
-        return bool(np.all(np.abs(sig - iso_stress) < 0.02 * iso_stress) and h["unbalanced_ratio"][-1] < 1e-2)
+        # Rattlers (no contacts, hence no local damping) keep the unbalanced ratio noisy,
+        # so equilibrium is judged on the wall stresses over the last records.
+        sig = h["wall_stress"][-3:]
+        return bool(np.all(np.abs(sig - iso_stress) < 0.02 * iso_stress) and np.median(h["unbalanced_ratio"]) < 2e-2)
 
-    for rounds in range(5):
+    for rounds in range(floater_rounds):
         state, h = run(state, model, servo_max_steps, record_every=100, chunk_records=10, callback=settled)
         total += int(len(h) * 100)
+        if verbose:
+            print(f"servo round {rounds}: {len(h) * 100} steps, unbalanced {h['unbalanced_ratio'][-1]:.2e}")
         counts = _contact_counts(state)
         floaters = counts < 3
         if verbose:
             print(f"genesis round {rounds}: floaters {int(floaters.sum())}, stress {np.asarray(h['wall_stress'][-1])}")
-        if not floaters.any():
+        if not floaters.any() or rounds == floater_rounds - 1:
             break
         r = np.asarray(state.particles.radius) * np.where(floaters, 1.03, 1.0)
         state = _with_radius(state, r, params.density)

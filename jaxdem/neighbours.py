@@ -438,9 +438,11 @@ def grow(nl: NeighbourList, pos, radius, factor: float = 2.0) -> NeighbourList:
 
     Each capacity that was short (at the peaks recorded since allocation or at
     ``pos``) becomes ``factor`` times what was needed; a grid whose cells are narrower
-    than the cutoff of ``radius`` is redrawn. If nothing was short, the pair capacity
-    is multiplied by ``factor``. The result has ``overflow`` False: rebuild it at the
-    chunk's saved start with ``build`` and carry history with ``remap_history``.
+    than the cutoff of ``radius`` is redrawn. If nothing was short, both capacities
+    are multiplied by ``factor``, so repeated calls always make progress. Pass the
+    list that overflowed (its peaks say by how much). The result has ``overflow``
+    False: rebuild it at the chunk's saved start with ``build`` and carry history
+    from the start's list with ``remap_history``.
     """
     pos, radius = _host_inputs(pos, radius, "grow")
     if pos.shape[0] != nl.n_particles:
@@ -466,8 +468,8 @@ def grow(nl: NeighbourList, pos, radius, factor: float = 2.0) -> NeighbourList:
     need_p = max(int(nl.peak_pairs), sizer.pairs(c_cap))
     if need_p > p_cap:
         p_cap, changed = math.ceil(factor * need_p), True
-    if not changed:
-        p_cap = math.ceil(factor * p_cap)
+    if not changed:  # the shortfall is not visible from here (e.g. a list from before it)
+        p_cap, c_cap = math.ceil(factor * p_cap), math.ceil(factor * c_cap)
     return _new_list(pos, radius, skin, origin, cell, dims, c_cap, p_cap)
 
 

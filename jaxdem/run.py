@@ -65,7 +65,7 @@ def _record(s: SimState, info: StepInfo, max_disp, finite) -> Record:
         unbalanced_ratio=info.unbalanced_ratio,
         broken_tensile=jnp.sum(h.break_mode == 1), broken_shear=jnp.sum(h.break_mode == 2),
         bond_damage=jnp.sum(1.0 - h.intact), max_step_disp=max_disp, finite=finite,
-        overflow=s.nlist.overflow,
+        overflow=s.nlist.overflow | s.walls.overflow,
     )
 
 
@@ -167,9 +167,11 @@ def run(
         k = min(chunk_records, n_records - done)
         start = state
         new_state, rec = _simulate_jit(start, model, k, record_every)
-        overflow = bool(new_state.nlist.overflow)
-        if overflow:
+        if bool(new_state.nlist.overflow):
             state = grow_neighbours(start)
+            continue
+        if bool(new_state.walls.overflow):
+            state = start.replace(walls=walls_mod.with_capacity(start.walls, 2 * start.walls.capacity))
             continue
         h = _to_history(rec)
         check_stability(h, min_radius, max_disp_fraction)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxdem import geometry, integrate, neighbours
 from jaxdem import walls as walls_mod
@@ -133,9 +134,11 @@ def step(state: SimState, model: Model) -> tuple[SimState, StepInfo]:
     g_b = geometry.of_pairs(p.pos, p.vel, p.omega, p.radius, b.i, b.j, jnp.ones(b.i.shape, bool), dt)
     f_b, bond_hist = parallel_bond.forces(g_b, b.history, model.bond, step=state.step)
 
-    g_w = walls_mod.of_spheres(p, state.walls, dt)
-    f_w, wall_hist = linear_contact.forces(g_w, state.wall_contacts, model.wall_contact)
-    k_w = linear_contact.stiffness(g_w, wall_hist, model.wall_contact).translational
+    g_w, slot = walls_mod.of_spheres(p, state.walls, dt)
+    w_hist = walls_mod.gather_history(state.wall_contacts, slot, g_w.valid)
+    f_w, w_hist = linear_contact.forces(g_w, w_hist, model.wall_contact)
+    k_w = linear_contact.stiffness(g_w, w_hist, model.wall_contact).translational
+    wall_hist = walls_mod.scatter_history(state.wall_contacts, slot, g_w.valid, w_hist)
 
     force, moment = accumulate(n, [(g_c, f_c), (g_b, f_b)], p.pos)
     fw, mw = wall_accumulate(n, g_w, f_w, p.pos)
@@ -145,6 +148,7 @@ def step(state: SimState, model: Model) -> tuple[SimState, StepInfo]:
     wall_force = walls_mod.reaction(g_w, f_w.force, n)
     wall_k = jax.ops.segment_sum(k_w, g_w.i, num_segments=6)
     new_w = walls_mod.advance(state.walls, wall_force, wall_k, dt)
+    new_w = new_w.replace(overflow=new_w.overflow | walls_mod.count_overflow(p, state.walls))
 
     # Diagnostics (cheap reductions over N and P).
     v_mid = 0.5 * (p.vel + new_p.vel)
@@ -182,6 +186,11 @@ def init_state(
     """Assemble a SimState on the host: allocates the neighbour list (skin defaults to
     0.2 x the smallest radius) and zero contact history."""
     dtype = particles.pos.dtype
+    # Wall capacity: a face can touch at most area / (pi r_min^2) non-overlapping spheres.
+    r = np.asarray(particles.radius)
+    edge = np.asarray(walls.position[1::2] - walls.position[0::2])
+    layer = int(np.ceil(np.prod(np.sort(edge)[1:]) / (np.pi * r.min() ** 2)))
+    walls = walls_mod.with_capacity(walls, min(particles.n, layer + 16))
     rmin = float(jnp.min(particles.radius))
     skin = 0.2 * rmin if skin is None else float(skin)
     if not skin > 0:

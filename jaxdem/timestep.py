@@ -28,8 +28,9 @@ def particle_stiffness(state: SimState, model: Model) -> tuple[jnp.ndarray, jnp.
     b = state.bonds
     g_b = geometry.of_pairs(p.pos, p.vel, p.omega, p.radius, b.i, b.j, jnp.ones(b.i.shape, bool), zero_dt)
     s_b = parallel_bond.stiffness(g_b, b.history, model.bond)
-    g_w = walls_mod.of_spheres(p, state.walls, zero_dt)
-    s_w = linear_contact.stiffness(g_w, state.wall_contacts, model.wall_contact)
+    g_w, slot = walls_mod.of_spheres(p, state.walls, zero_dt)
+    s_w = linear_contact.stiffness(g_w, walls_mod.gather_history(state.wall_contacts, slot, g_w.valid),
+                                   model.wall_contact)
     idx = jnp.concatenate([g_c.i, g_c.j, g_b.i, g_b.j, g_w.j])
     kt = jnp.concatenate([s_c.translational] * 2 + [s_b.translational] * 2 + [s_w.translational])
     kr = jnp.concatenate([s_c.rotational] * 2 + [s_b.rotational] * 2 + [s_w.rotational])

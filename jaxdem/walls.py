@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdem._pytree import pytree_dataclass
+from jaxdem._pytree import pytree_dataclass, static_field
 from jaxdem.geometry import PairGeometry
 from jaxdem.state import Particles
 
@@ -34,6 +34,8 @@ class Walls:
     max_speed:     ()  m/s    servo velocity cap
     force:         (6,) N     normal force of the last step (compression positive)
     stiffness:     (6,) N/m   summed normal stiffness of the wall's contacts, last step
+    overflow:      () bool    sticky: a wall touched more spheres than ``capacity``
+    capacity:      static int most spheres one wall may touch (grown on the host on overflow)
     """
 
     position: jnp.ndarray
@@ -46,10 +48,13 @@ class Walls:
     max_speed: jnp.ndarray
     force: jnp.ndarray
     stiffness: jnp.ndarray
+    overflow: jnp.ndarray
+    capacity: int = static_field(default=64)
 
 
-def box_walls(lo, hi, dtype=jnp.float64, gain: float = 0.5, max_speed: float = 1.0) -> Walls:
-    """Six fixed, active walls on the box [lo, hi] (each (3,) m)."""
+def box_walls(lo, hi, dtype=jnp.float64, gain: float = 0.5, max_speed: float = 1.0, capacity: int = 64) -> Walls:
+    """Six fixed, active walls on the box [lo, hi] (each (3,) m), each able to touch
+    ``capacity`` spheres before the overflow flag grows it."""
     lo = np.asarray(lo, float)
     hi = np.asarray(hi, float)
     if lo.shape != (3,) or hi.shape != (3,) or not np.all(hi > lo):
@@ -61,7 +66,7 @@ def box_walls(lo, hi, dtype=jnp.float64, gain: float = 0.5, max_speed: float = 1
     return Walls(
         position=pos, initial=pos, velocity=z, active=jnp.ones(6, bool), servo=jnp.zeros(6, bool),
         target_stress=z, gain=jnp.asarray(gain, dtype), max_speed=jnp.asarray(max_speed, dtype),
-        force=z, stiffness=z,
+        force=z, stiffness=z, overflow=jnp.zeros((), bool), capacity=int(capacity),
     )
 
 
@@ -88,39 +93,72 @@ def strains(w: Walls) -> jnp.ndarray:
     return (l0 - lengths(w)) / l0
 
 
-def of_spheres(p: Particles, w: Walls, dt) -> PairGeometry:
-    """Geometry of all 6 N sphere-wall pairs, wall-major (pair w * N + k).
+def of_spheres(p: Particles, w: Walls, dt) -> tuple[PairGeometry, jnp.ndarray]:
+    """Geometry of the sphere-wall pairs in contact, at most ``w.capacity`` per wall.
 
-    Body i is the wall (translating with its velocity), body j the sphere.
-    Pairs with inactive walls are not valid.
+    Returns the geometry of 6 K pairs (wall-major; K = w.capacity) and ``slot`` (6 K,)
+    int32, the index of each pair in the dense (6 N) sphere-wall history (w * N + k).
+    Body i is the wall (translating with its velocity), body j the sphere. Only touching
+    pairs of active walls are valid; the selection is exact every step, and more touching
+    spheres than K on a wall sets ``overflow`` on the returned walls (see ``count_overflow``).
     """
     n = p.n
+    k_cap = w.capacity
     dtype = p.pos.dtype
     axis = jnp.asarray(AXIS)
     inward = jnp.asarray(INWARD, dtype)
-    normal6 = jnp.zeros((6, 3), dtype).at[jnp.arange(6), axis].set(inward)  # (6, 3)
     coord = p.pos[:, axis].T  # (6, N)
-    dist = inward[:, None] * (coord - w.position[:, None])  # signed distance centre-wall
-    overlap = p.radius[None, :] - dist
-    valid = jnp.broadcast_to(w.active[:, None], (6, n))
-    normal = jnp.broadcast_to(normal6[:, None, :], (6, n, 3))
-    cp = p.pos[None] - (p.radius[None, :] - 0.5 * jnp.maximum(overlap, 0.0))[..., None] * normal
-    v_sphere = p.vel[None] + jnp.cross(p.omega[None], cp - p.pos[None])
+    overlap_all = p.radius[None, :] - inward[:, None] * (coord - w.position[:, None])
+    touching = (overlap_all > 0) & w.active[:, None]
+    pick = jax.vmap(lambda t: jnp.nonzero(t, size=k_cap, fill_value=0)[0])(touching)  # (6, K)
+    valid = jnp.take_along_axis(touching, pick, axis=1) & (jnp.arange(k_cap)[None, :] < jnp.sum(touching, 1)[:, None])
+    x = p.pos[pick]  # (6, K, 3)
+    r = p.radius[pick]
+    normal6 = jnp.zeros((6, 3), dtype).at[jnp.arange(6), axis].set(inward)
+    normal = jnp.broadcast_to(normal6[:, None, :], (6, k_cap, 3))
+    dist = inward[:, None] * (jnp.take_along_axis(coord, pick, axis=1) - w.position[:, None])
+    overlap = r - dist
+    cp = x - (r - 0.5 * jnp.maximum(overlap, 0.0))[..., None] * normal
+    om = p.omega[pick]
+    v_sphere = p.vel[pick] + jnp.cross(om, cp - x)
     e_axis = jnp.zeros((6, 3), dtype).at[jnp.arange(6), axis].set(1.0)
     v_wall = (w.velocity[:, None] * e_axis)[:, None, :]  # (6, 1, 3)
     du = (v_sphere - v_wall) * dt
-    dtheta = jnp.broadcast_to(p.omega[None] * dt, (6, n, 3))
-    flat = lambda a: a.reshape((6 * n,) + a.shape[2:])
-    r = jnp.broadcast_to(p.radius[None, :], (6, n))
-    valid_f = flat(valid)
-    return PairGeometry(
-        i=jnp.repeat(jnp.arange(6, dtype=jnp.int32), n), j=jnp.tile(jnp.arange(n, dtype=jnp.int32), 6),
-        valid=valid_f, normal=flat(normal), distance=flat(dist),
-        overlap=jnp.where(valid_f, flat(overlap), -1.0), contact_point=flat(cp),
+    dtheta = om * dt
+    flat = lambda a: a.reshape((6 * k_cap,) + a.shape[2:])
+    vf = flat(valid)
+    geom = PairGeometry(
+        i=jnp.repeat(jnp.arange(6, dtype=jnp.int32), k_cap), j=flat(pick).astype(jnp.int32),
+        valid=vf, normal=flat(normal), distance=flat(dist),
+        overlap=jnp.where(vf, flat(overlap), -1.0), contact_point=flat(cp),
         r_min=flat(r), length=flat(r),
-        du=jnp.where(valid_f[:, None], flat(du), 0.0), dtheta=jnp.where(valid_f[:, None], flat(dtheta), 0.0),
-        frame_twist=jnp.where(valid_f, 0.5 * jnp.sum(flat(dtheta) * flat(normal), axis=-1), 0.0),
+        du=jnp.where(vf[:, None], flat(du), 0.0), dtheta=jnp.where(vf[:, None], flat(dtheta), 0.0),
+        frame_twist=jnp.where(vf, 0.5 * jnp.sum(flat(dtheta) * flat(normal), axis=-1), 0.0),
     )
+    slot = (jnp.arange(6, dtype=jnp.int32)[:, None] * n + pick).reshape(-1)
+    return geom, slot
+
+
+def count_overflow(p: Particles, w: Walls) -> jnp.ndarray:
+    """() bool: some active wall touches more spheres than its capacity."""
+    axis = jnp.asarray(AXIS)
+    inward = jnp.asarray(INWARD, p.pos.dtype)
+    overlap = p.radius[None, :] - inward[:, None] * (p.pos[:, axis].T - w.position[:, None])
+    return jnp.any(jnp.sum((overlap > 0) & w.active[:, None], axis=1) > w.capacity)
+
+
+def gather_history(dense, slot, valid):
+    """History pytree (6 N leading) -> (6 K) slots of the selected pairs (zeros where invalid)."""
+    return jax.tree_util.tree_map(
+        lambda a: jnp.where(valid.reshape((-1,) + (1,) * (a.ndim - 1)), a[slot], 0), dense)
+
+
+def scatter_history(dense, slot, valid, new):
+    """(6 K) history back into the dense (6 N) history; pairs not in contact are reset to zero."""
+    def put(a, b):
+        b = jnp.where(valid.reshape((-1,) + (1,) * (b.ndim - 1)), b, 0)
+        return jnp.zeros_like(a).at[jnp.where(valid, slot, a.shape[0])].set(b, mode="drop")
+    return jax.tree_util.tree_map(put, dense, new)
 
 
 def advance(w: Walls, normal_force: jnp.ndarray, stiffness: jnp.ndarray, dt) -> Walls:
@@ -139,6 +177,12 @@ def advance(w: Walls, normal_force: jnp.ndarray, stiffness: jnp.ndarray, dt) -> 
     servo_velocity = -jnp.asarray(INWARD, w.position.dtype) * speed_out
     velocity = jnp.where(w.servo & w.active, servo_velocity, w.velocity)
     return w.replace(position=w.position + velocity * dt, velocity=velocity, force=normal_force, stiffness=stiffness)
+
+
+def with_capacity(w: Walls, capacity: int) -> Walls:
+    """The same walls with another contact capacity and the overflow flag cleared."""
+    return Walls(**{**{f: getattr(w, f) for f in w.__dataclass_fields__}, "capacity": int(capacity),
+                    "overflow": jnp.zeros((), bool)})
 
 
 def reaction(geom: PairGeometry, force_on_sphere: jnp.ndarray, n: int) -> jnp.ndarray:
