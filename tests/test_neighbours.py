@@ -39,12 +39,22 @@ def box(side):
     return np.zeros(3), np.full(3, side)
 
 
+@pytest.fixture(scope="module")
+def dense():
+    """A dense packing and its list (shared: each new capacity costs a compile)."""
+    pos, radius, side = packing(600, 0.62, seed=1)
+    return pos, radius, side, nb.allocate(pos, radius, SKIN, *box(side), capacity_factor=2.0)
+
+
 @pytest.mark.parametrize(
-    "n, fraction", [(600, 0.62), (600, 1.0), (2500, 0.05)], ids=["dense", "very-dense", "loose"]
+    "n, fraction", [(600, 0.62), (1000, 1.0), (2500, 0.05)], ids=["dense", "very-dense", "loose"]
 )
-def test_equals_brute_force(n, fraction):
-    pos, radius, side = packing(n, fraction, seed=n)
-    nl = nb.allocate(pos, radius, SKIN, *box(side))
+def test_equals_brute_force(n, fraction, dense):
+    if n == 600:
+        pos, radius, side, nl = dense
+    else:
+        pos, radius, side = packing(n, fraction, seed=n)
+        nl = nb.allocate(pos, radius, SKIN, *box(side))
     truth = nb.brute_force_pairs(pos, radius, SKIN)
     assert len(truth) > n // 20
     assert not bool(nl.overflow)
@@ -53,9 +63,8 @@ def test_equals_brute_force(n, fraction):
     check_layout(nl)
 
 
-def test_rebuild_after_random_moves_and_outside_box():
-    pos, radius, side = packing(800, 0.62, seed=1)
-    nl = nb.allocate(pos, radius, SKIN, *box(side), capacity_factor=2.0)
+def test_rebuild_after_random_moves_and_outside_box(dense):
+    pos, radius, side, nl = dense
     rng = np.random.default_rng(2)
     moved = pos + rng.normal(0.0, 0.5 * R, pos.shape)
     nl = nb.build(nl, jnp.asarray(moved), jnp.asarray(radius))
@@ -74,9 +83,8 @@ def test_rebuild_after_random_moves_and_outside_box():
     check_layout(nl)
 
 
-def test_drift_crowding_edge_cells_is_flagged_then_grown():
-    pos, radius, side = packing(800, 0.62, seed=3)
-    nl = nb.allocate(pos, radius, SKIN, *box(side))
+def test_drift_crowding_edge_cells_is_flagged_then_grown(dense):
+    pos, radius, side, nl = dense
     drifted = pos + np.array([0.6 * side, 0.0, 0.0])  # 60 % of the sample beyond the grid
     truth = nb.brute_force_pairs(drifted, radius, SKIN)
     nl = nb.build(nl, jnp.asarray(drifted), jnp.asarray(radius))
@@ -87,8 +95,8 @@ def test_drift_crowding_edge_cells_is_flagged_then_grown():
     assert pairs_of(nl) == truth
 
 
-def test_pair_overflow_sets_flag_never_drops_silently_and_grow_recovers():
-    pos, radius, side = packing(600, 0.62, seed=4)
+def test_pair_overflow_sets_flag_never_drops_silently_and_grow_recovers(dense):
+    pos, radius, side, _ = dense
     truth = nb.brute_force_pairs(pos, radius, SKIN)
     small = len(truth) // 3
     nl = nb.allocate(pos, radius, SKIN, *box(side), pair_capacity=small)
@@ -108,8 +116,8 @@ def test_pair_overflow_sets_flag_never_drops_silently_and_grow_recovers():
     assert pairs_of(grown) == truth
 
 
-def test_candidate_overflow_sets_flag_and_grow_recovers():
-    pos, radius, side = packing(600, 0.62, seed=5)
+def test_candidate_overflow_sets_flag_and_grow_recovers(dense):
+    pos, radius, side, _ = dense
     truth = nb.brute_force_pairs(pos, radius, SKIN)
     nl = nb.allocate(pos, radius, SKIN, *box(side), candidate_capacity=4)
     assert bool(nl.overflow)
@@ -145,9 +153,8 @@ def keyed_history(nl):
     return {"shear": jnp.asarray(shear), "broken": jnp.asarray(valid & (i.astype(int) % 2 == 0))}
 
 
-def test_remap_keeps_surviving_history_and_zeros_new_pairs():
-    pos, radius, side = packing(600, 0.62, seed=7)
-    old = nb.allocate(pos, radius, SKIN, *box(side), capacity_factor=2.0)
+def test_remap_keeps_surviving_history_and_zeros_new_pairs(dense):
+    pos, radius, side, old = dense
     hist = keyed_history(old)
     moved = pos + np.random.default_rng(8).normal(0.0, 0.4 * R, pos.shape)
     new = nb.build(old, jnp.asarray(moved), jnp.asarray(radius))
@@ -170,9 +177,8 @@ def test_remap_keeps_surviving_history_and_zeros_new_pairs():
         nb.remap_history(old, new, {"shear": jnp.zeros((old.capacity + 1, 3))})
 
 
-def test_update_rebuilds_only_past_half_the_skin():
-    pos, radius, side = packing(400, 0.62, seed=9)
-    nl = nb.allocate(pos, radius, SKIN, *box(side), capacity_factor=2.0)
+def test_update_rebuilds_only_past_half_the_skin(dense):
+    pos, radius, side, nl = dense
     hist = keyed_history(nl)
     r = jnp.asarray(radius)
     step = np.zeros_like(pos)
@@ -190,10 +196,9 @@ def test_update_rebuilds_only_past_half_the_skin():
     np.testing.assert_array_equal(np.asarray(h["shear"]), np.asarray(nb.remap_history(nl, new, hist)["shear"]))
 
 
-def test_update_inside_jitted_scan_tracks_brute_force():
+def test_update_inside_jitted_scan_tracks_brute_force(dense):
     """A jitted run of small moves: the list stays exact and rebuilds happen."""
-    pos, radius, side = packing(500, 0.62, seed=10)
-    nl = nb.allocate(pos, radius, SKIN, *box(side), capacity_factor=2.0)
+    pos, radius, side, nl = dense
     kicks = jnp.asarray(np.random.default_rng(11).normal(0.0, 0.05 * SKIN, (40,) + pos.shape))
     r = jnp.asarray(radius)
 
@@ -260,3 +265,20 @@ def test_bad_input_is_a_clear_error(kwargs, message):
     args.update(kwargs)
     with pytest.raises(ValueError, match=message):
         nb.allocate(**args)
+
+
+def test_gradients_flow_through_update(dense):
+    """The engine differentiates through steps that call update: no error, no NaN,
+    and d/d(scale) of the remapped history counts exactly the surviving slots."""
+    pos, radius, side, nl = dense
+    ones = jnp.ones((nl.capacity, 3))
+
+    def total(p, scale):
+        new, h = nb.update(nl, p, jnp.asarray(radius), {"shear": ones * scale})
+        d = p[new.j] - p[new.i]
+        return jnp.sum(h["shear"]) + jnp.sum(jnp.where(new.valid, jnp.sum(d * d, -1), 0.0))
+
+    shift = jnp.asarray(pos) + 2.0 * SKIN  # a rigid shift: rebuild, the same pairs
+    g_pos, g_scale = jax.grad(total, argnums=(0, 1))(shift, 1.0)
+    assert np.all(np.isfinite(np.asarray(g_pos)))
+    assert float(g_scale) == 3.0 * int(nl.n_pairs)
