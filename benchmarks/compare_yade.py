@@ -38,7 +38,7 @@ FRICTION = 0.6
 STRENGTH = 4.4e6  # Pa, tensile strength = cohesion
 DENSITY = 2000.0  # kg/m3
 DAMPING = 0.7
-DT_SAFETY = 0.1  # default dt = DT_SAFETY * R_min * sqrt(density / E)
+DT_SAFETY = 0.3  # default dt = DT_SAFETY * R_min * sqrt(density / E), ~0.4 of jaxdem's critical estimate
 BOND_GAP_REL = 0.01  # default bond gap = BOND_GAP_REL * R_min
 
 
