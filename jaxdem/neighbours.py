@@ -6,8 +6,9 @@ so ``build``/``update`` run inside ``jit``; sizes are chosen on the host by
 ``allocate`` and enlarged by ``grow``.
 
 Overflow is never silent: ``build`` always counts every candidate pair and sets the
-sticky ``overflow`` flag when the pairs exceed P, when a cell holds more particles
-than its capacity, or when the radii have grown so that a cell is narrower than the
+sticky ``overflow`` flag when the pairs exceed P, when a particle has more
+candidates (the particles of its own and 13 forward neighbour cells) than the
+candidate capacity, or when the radii have grown so that a cell is narrower than the
 largest cutoff. The valid slots are then a subset of the true pairs. The engine
 checks the flag on the host between jitted chunks, calls ``grow`` and reruns the
 chunk from its saved start.
@@ -17,7 +18,12 @@ Particles outside it (drifting out, box growing) are clamped into the edge cells
 This stays correct because clamping is monotone and 1-Lipschitz on cell indices: two
 particles closer than a cell size have indices differing by at most one on each
 axis before clamping, hence also after. It only crowds the edge cells, which the
-cell-capacity check catches.
+candidate-capacity check catches.
+
+Build (no O(N^2) anything): particles are sorted by cell; each one tests at most
+``candidate_capacity`` partners, read from 5 contiguous runs of the sorted order;
+the hits are packed into bit words and compacted into the P slots by binary
+searches, then sorted by key.
 
 Per-pair history (shear forces, bond state: any pytree with leading axis P) follows
 the pairs across rebuilds by key (``remap_history``).
@@ -49,8 +55,8 @@ class NeighbourList:
       i, j:            (P,) int32   pair indices, i < j (0 in padded slots)
       valid:           (P,) bool    slot holds a pair; valid slots come first
       n_pairs:         () int32     pairs found at the last build (may exceed P)
-      overflow:        () bool      sticky: some build lost pairs (pairs > P, a cell over
-                                    capacity, or a cell narrower than the cutoff)
+      overflow:        () bool      sticky: some build lost pairs (pairs > P, candidates
+                                    over capacity, or a cell narrower than the cutoff)
       ref_pos:         (N, 3) m     positions at the last build
       ref_radius:      (N,) m       radii at the last build
       skin:            () m         distance added to R_i + R_j
@@ -204,8 +210,8 @@ def _select_bit(word, rank):
 def build(nl: NeighbourList, pos: jnp.ndarray, radius: jnp.ndarray) -> NeighbourList:
     """Rebuild the list at ``pos`` (N, 3) m with ``radius`` (N,) m, same capacities.
 
-    Every pair with distance < R_i + R_j + skin is counted (``n_pairs``); the first P
-    by key fill the slots. ``overflow`` is set (and stays set) if any were lost.
+    Every pair with distance < R_i + R_j + skin is counted (``n_pairs``); if they fit,
+    all fill the slots, otherwise P of them do and ``overflow`` is set (it stays set).
     Cost and memory are O(N * candidate_capacity).
     """
     n = pos.shape[0]
@@ -267,6 +273,7 @@ def needs_rebuild(nl: NeighbourList, pos: jnp.ndarray, radius: jnp.ndarray | Non
     return jnp.max(move) > 0.5 * nl.skin
 
 
+@jax.jit
 def remap_history(old_nl: NeighbourList, new_nl: NeighbourList, history):
     """Carry per-pair history from ``old_nl``'s slots to ``new_nl``'s, matched by pair key.
 
@@ -301,7 +308,8 @@ def update(nl: NeighbourList, pos: jnp.ndarray, radius: jnp.ndarray, history):
     """Rebuild if ``needs_rebuild`` (radius growth included) and remap ``history``.
 
     Returns (nl, history). Under ``lax.cond``: only the displacement check runs when no
-    rebuild is needed. Check ``nl.overflow`` on the host afterwards.
+    rebuild is needed (under ``vmap`` both branches run). Check ``nl.overflow`` on the
+    host afterwards.
     """
 
     def rebuild(_):
