@@ -71,3 +71,57 @@ class MicroParams:
             damping=a(self.damping),
             dt=a(dt),
         )
+
+
+# Names in the TOML file (user units) -> (MicroParams field, factor to SI).
+_TOML_KEYS = {
+    "E_c_GPa": ("E_c", 1e9), "Ebar_c_GPa": ("Ebar_c", 1e9), "k_ratio": ("k_ratio", 1.0),
+    "k_ratio_bar": ("k_ratio_bar", 1.0), "friction": ("friction", 1.0),
+    "bond_strength_mean_MPa": ("bond_strength_mean", 1e6), "bond_strength_std_MPa": ("bond_strength_std", 1e6),
+    "radius_multiplier": ("radius_multiplier", 1.0), "beta": ("beta", 1.0),
+    "bond_friction_angle_deg": ("friction_angle_bar_deg", 1.0), "density_kg_m3": ("density", 1.0),
+    "damping": ("damping", 1.0), "wall_friction": ("wall_friction", 1.0),
+}
+
+
+def load_toml(path) -> MicroParams:
+    """Micro-parameters from a TOML file, section ``[rock]`` (user units: GPa, MPa, deg).
+
+    Missing keys keep the paper's defaults; unknown keys and bad values are errors that
+    name the file and the key. Joint parameters (section ``[joint]``) come with the
+    jointed-rock issue.
+    """
+    import tomllib
+    from pathlib import Path
+
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{path}: parameter file not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{path}: not valid TOML ({e})") from None
+    unknown_sections = set(data) - {"rock", "joint"}
+    if unknown_sections:
+        raise ValueError(f"{path}: unknown section(s) {sorted(unknown_sections)}; expected [rock]")
+    rock = data.get("rock", {})
+    kw = {}
+    for key, value in rock.items():
+        if key not in _TOML_KEYS:
+            raise ValueError(f"{path}: unknown key rock.{key}; known: {', '.join(_TOML_KEYS)}")
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"{path}: rock.{key} must be a number, got {value!r}")
+        name, factor = _TOML_KEYS[key]
+        kw[name] = float(value) * factor
+    try:
+        return MicroParams(**kw)
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from None
+
+
+def dump_toml(params: MicroParams) -> str:
+    """TOML text of ``params`` in user units (round-trips through load_toml)."""
+    lines = ["[rock]"]
+    for key, (name, factor) in _TOML_KEYS.items():
+        lines.append(f"{key} = {getattr(params, name) / factor!r}")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,1 @@
+"""Simulated lab tests built from the engine: loading stages and test protocols (PFC style)."""

@@ -1,0 +1,84 @@
+"""Measurements on a sample: strains from particle displacements, peak and moduli on curves."""
+from __future__ import annotations
+
+import numpy as np
+
+
+def homogeneous_strain(pos0: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    """(3, 3) small-strain tensor (compression positive) of the best-fit affine map
+    u = H x + c of the particle displacements (least squares over all particles).
+
+    Used where a face is free (no wall to measure), e.g. lateral strain in a uniaxial test.
+    """
+    x = np.asarray(pos0, float)
+    u = np.asarray(pos, float) - x
+    a = np.hstack([x - x.mean(0), np.ones((x.shape[0], 1))])
+    h, *_ = np.linalg.lstsq(a, u, rcond=None)
+    grad = h[:3].T  # du_i/dx_j
+    return -0.5 * (grad + grad.T)
+
+
+def peak(stress: np.ndarray) -> tuple[int, float]:
+    """Index and value of the maximum of a stress curve."""
+    s = np.asarray(stress, float)
+    if s.size == 0:
+        raise ValueError("empty stress curve")
+    k = int(np.nanargmax(s))
+    return k, float(s[k])
+
+
+def secant_modulus(stress: np.ndarray, strain: np.ndarray, level: float = 0.5) -> tuple[float, int]:
+    """Secant modulus (Pa) at ``level`` x peak on the rising branch: stress / strain at the
+    first point where the stress reaches level x peak (interpolated). Stresses and
+    strains measured from the start of the loading stage. Returns (E, index)."""
+    s = np.asarray(stress, float)
+    e = np.asarray(strain, float)
+    kp, sp = peak(s)
+    if not sp > 0:
+        raise ValueError("stress curve never rises above zero: no modulus")
+    target = level * sp
+    k = int(np.argmax(s[: kp + 1] >= target))
+    if k == 0:
+        return float(s[0] / e[0]) if e[0] else float("nan"), 0
+    f = (target - s[k - 1]) / (s[k] - s[k - 1])
+    ek = e[k - 1] + f * (e[k] - e[k - 1])
+    return float(target / ek), k
+
+
+def tangent_modulus(stress: np.ndarray, strain: np.ndarray, lo: float = 0.3, hi: float = 0.6) -> float:
+    """Tangent modulus (Pa): least-squares slope of stress vs strain between lo and hi x peak."""
+    s = np.asarray(stress, float)
+    e = np.asarray(strain, float)
+    kp, sp = peak(s)
+    m = (s[: kp + 1] >= lo * sp) & (s[: kp + 1] <= hi * sp)
+    if m.sum() < 2:
+        raise ValueError(f"fewer than 2 points between {lo} and {hi} x peak: record more often")
+    return float(np.polyfit(e[: kp + 1][m], s[: kp + 1][m], 1)[0])
+
+
+def poisson_ratio(axial: np.ndarray, lateral: np.ndarray, stress: np.ndarray, lo: float = 0.3, hi: float = 0.6) -> float:
+    """Poisson's ratio -d(lateral)/d(axial) (compression positive strains) fitted between
+    lo and hi x peak stress on the rising branch."""
+    s = np.asarray(stress, float)
+    kp, sp = peak(s)
+    m = (s[: kp + 1] >= lo * sp) & (s[: kp + 1] <= hi * sp)
+    if m.sum() < 2:
+        raise ValueError(f"fewer than 2 points between {lo} and {hi} x peak: record more often")
+    return float(-np.polyfit(np.asarray(axial)[: kp + 1][m], np.asarray(lateral)[: kp + 1][m], 1)[0])
+
+
+def mohr_coulomb_fit(sigma3, sigma1) -> dict:
+    """Fit sigma_1 = C0 + q sigma_3 (least squares; SPEC section 3) and return
+    C0, q, friction angle phi (deg) and cohesion c = C0 (1 - sin phi) / (2 cos phi), in the
+    units of the input stresses."""
+    s3 = np.asarray(sigma3, float)
+    s1 = np.asarray(sigma1, float)
+    if s3.size < 2 or np.ptp(s3) == 0:
+        raise ValueError("a Mohr-Coulomb fit needs at least two different confining stresses")
+    q, c0 = np.polyfit(s3, s1, 1)
+    if not q > 1:
+        raise ValueError(f"Mohr-Coulomb fit gives q = {q:.3f} <= 1 (strength not rising with confinement)")
+    sin_phi = (q - 1) / (q + 1)
+    phi = np.arcsin(sin_phi)
+    c = c0 * (1 - sin_phi) / (2 * np.cos(phi))
+    return {"C0": float(c0), "q": float(q), "friction_deg": float(np.degrees(phi)), "cohesion": float(c)}

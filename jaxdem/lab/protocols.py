@@ -1,0 +1,237 @@
+"""Lab test protocols (SPEC section 3), each a short list of loading stages.
+
+    uniaxial:   axial loading, lateral faces free
+    triaxial:   isotropic sigma_3; axial loading with the lateral faces servo-held at sigma_3
+    polyaxial:  isotropic sigma_3; x held at sigma_3 while y and z rise to sigma_2; axial
+                loading with x at sigma_3 and y at sigma_2
+    biaxial:    isotropic sigma_3; x held at sigma_3, y and z loaded together
+    brazilian:  a disc between two platens, sigma_t = 2 P / (pi D t)
+
+Strains are compression positive and measured from the start of the loading stage: the
+axial strain from the platens, lateral strains from servo walls or, on free faces, from
+the best affine fit of the particle displacements. E is the secant modulus of the
+deviator stress at 50 % of its peak; nu = -d(lateral)/d(axial) between 30 % and 60 % of
+the peak deviator.
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import h5py
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdem import __version__, genesis
+from jaxdem.genesis import Sample
+from jaxdem.lab import measure
+from jaxdem.lab.stages import Equilibrium, PostPeak, Progress, Stage, StageResult, WallMode, run_stage
+from jaxdem.params import MicroParams
+from jaxdem.timestep import critical_timestep
+
+F, S, V = WallMode.FREE, WallMode.SERVO, WallMode.VELOCITY
+KINDS = ("uniaxial", "triaxial", "polyaxial", "biaxial", "brazilian")
+DEFAULT_STRAIN_RATE = 0.1  # 1/s; see docs/lab_tests.md for the loading-rate study
+
+
+@dataclass
+class LabResult:
+    """A finished (or stopped) lab test: stage histories and the summary (user units)."""
+
+    test: str
+    summary: dict
+    stages: list[StageResult] = field(default_factory=list)
+    path: Path | None = None
+
+
+def stages_for(kind: str, sigma3: float, sigma2: float, rate: float, drop_to: float, strain_limit: float) -> list[Stage]:
+    """The loading stages of a test (stresses in Pa, compression positive)."""
+    if kind not in KINDS:
+        raise ValueError(f"unknown test {kind!r}; choose one of {', '.join(KINDS)}")
+    if not (np.isfinite(sigma3) and np.isfinite(sigma2)) or sigma3 < 0:
+        raise ValueError(f"sigma_3 must be finite and >= 0, got {sigma3 / 1e6} MPa")
+    if sigma2 < sigma3:
+        raise ValueError(f"sigma_2 ({sigma2 / 1e6} MPa) must be >= sigma_3 ({sigma3 / 1e6} MPa)")
+    if not rate > 0:
+        raise ValueError(f"strain rate must be positive, got {rate} 1/s")
+    post = PostPeak(axes=(2,), drop_to=drop_to, strain_limit=strain_limit)
+    if kind in ("uniaxial", "brazilian") or (kind == "triaxial" and sigma3 == 0):
+        if kind != "brazilian" and (sigma3 > 0 or sigma2 > 0):
+            raise ValueError("a uniaxial test has sigma_2 = sigma_3 = 0")
+        return [Stage("axial", (F, F, V), strain_rate=(0, 0, rate), end=post, reset_strain=True)]
+    lateral_x = S if sigma3 > 0 else F
+    iso = Stage("isotropic", (lateral_x, S, S) if sigma3 > 0 else (F, F, F), target_Pa=(sigma3,) * 3, end=Equilibrium())
+    stages = [iso] if sigma3 > 0 else []
+    if kind == "triaxial":
+        if sigma2 != sigma3:
+            raise ValueError(f"a triaxial test has sigma_2 = sigma_3, got {sigma2 / 1e6} and {sigma3 / 1e6} MPa")
+        stages.append(Stage("axial", (S, S, V), target_Pa=(sigma3, sigma3, 0), strain_rate=(0, 0, rate),
+                            end=post, reset_strain=True))
+    elif kind == "polyaxial":
+        if sigma2 > sigma3:
+            stages.append(Stage("raise_sigma2", (lateral_x, S, S), target_Pa=(sigma3, sigma2, sigma2), end=Equilibrium()))
+        stages.append(Stage("axial", (lateral_x, S, V), target_Pa=(sigma3, sigma2, 0), strain_rate=(0, 0, rate),
+                            end=post, reset_strain=True))
+    elif kind == "biaxial":
+        if sigma2 != sigma3:
+            raise ValueError("a biaxial test sets sigma_2 = sigma_1; pass sigma_2 = sigma_3 (or omit it)")
+        stages.append(Stage("axial", (lateral_x, V, V), target_Pa=(sigma3, 0, 0), strain_rate=(0, rate, rate),
+                            end=PostPeak(axes=(1, 2), drop_to=drop_to, strain_limit=strain_limit), reset_strain=True))
+    return stages
+
+
+def _summary(kind: str, loading: StageResult, sigma3: float, sigma2: float, sample: Sample, disc=None) -> dict:
+    r = loading.rows
+    sig = r["stress_Pa"]
+    if kind == "brazilian":
+        force = r["force_N"][:, 2]
+        kp, p_peak = measure.peak(force)
+        d, t = disc
+        return {"peak_MPa": 2 * p_peak / (np.pi * d * t) / 1e6, "peak_force_N": p_peak,
+                "strain_at_peak": float(r["wall_strain"][kp, 2]), "E_GPa": None, "nu": None,
+                "cracks_tensile": int(r["broken_tensile"][-1]), "cracks_shear": int(r["broken_shear"][-1])}
+    axes = [1, 2] if kind == "biaxial" else [2]
+    s1 = sig[:, axes].mean(1)
+    ax = r["wall_strain"][:, axes].mean(1)
+    lat_axes = [0] if kind == "biaxial" else [0, 1]
+    free = kind == "uniaxial" or sigma3 == 0
+    lat_src = r["fit_strain"] if free else r["wall_strain"]
+    lat = lat_src[:, lat_axes].mean(1)
+    dev = s1 - s1[0] if len(s1) else s1
+    kp, peak = measure.peak(s1)
+    try:
+        e_mod, _ = measure.secant_modulus(dev, ax, 0.5)
+    except ValueError:
+        e_mod = float("nan")
+    try:
+        nu = measure.poisson_ratio(ax, lat, dev)
+    except ValueError:
+        nu = float("nan")
+    return {
+        "peak_MPa": peak / 1e6, "E_GPa": e_mod / 1e9, "nu": nu, "strain_at_peak": float(ax[kp]),
+        "E_definition": "secant of the deviator stress at 50 % of its peak",
+        "cracks_at_peak": int(r["broken_tensile"][kp] + r["broken_shear"][kp]),
+        "cracks_tensile": int(r["broken_tensile"][-1]), "cracks_shear": int(r["broken_shear"][-1]),
+        "sigma2_reached_MPa": float(sig[0, 1] / 1e6) if kind != "biaxial" else None,
+        "sigma3_reached_MPa": float(sig[0, 0] / 1e6),
+    }
+
+
+class _ResultFile:
+    """HDF5 result file written as the test runs (valid after every chunk)."""
+
+    def __init__(self, path: Path, attrs: dict):
+        self.path = path
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with h5py.File(path, "w") as f:
+            f.attrs["format"] = "jaxdem-labtest"
+            f.attrs["version"] = __version__
+            f.attrs["complete"] = False
+            for k, v in attrs.items():
+                f.attrs[k] = json.dumps(v)
+        self.stage = None
+
+    def rows(self, stage: str, rows: dict):
+        with h5py.File(self.path, "a") as f:
+            g = f.require_group(f"stages/{stage}")
+            for k, v in rows.items():
+                v = np.asarray(v, dtype=np.float64 if np.asarray(v).dtype.kind == "f" else np.int64)
+                if k not in g:
+                    g.create_dataset(k, data=v, maxshape=(None,) + v.shape[1:], chunks=True)
+                else:
+                    d = g[k]
+                    d.resize(d.shape[0] + v.shape[0], axis=0)
+                    d[-v.shape[0]:] = v
+
+    def finish(self, summary: dict):
+        with h5py.File(self.path, "a") as f:
+            f.attrs["summary"] = json.dumps(summary)
+            f.attrs["complete"] = True
+
+
+def disc_sample(sample: Sample, diameter: float | None = None, thickness: float | None = None) -> tuple[Sample, float, float]:
+    """Carve a Brazilian disc (axis along y) out of a cube sample; returns (disc, D, t) in m.
+    Defaults: D = the cube's x edge, t = D / 2, centred."""
+    lo, hi = np.asarray(sample.box_lo), np.asarray(sample.box_hi)
+    c = 0.5 * (lo + hi)
+    d = float(hi[0] - lo[0]) if diameter is None else float(diameter)
+    t = d / 2 if thickness is None else float(thickness)
+    if not (d > 0 and t > 0) or t > hi[1] - lo[1]:
+        raise ValueError(f"disc D = {d} m, t = {t} m does not fit the sample")
+    x = sample.pos - c
+    r = sample.radius
+    keep = (x[:, 0] ** 2 + x[:, 2] ** 2 <= (d / 2 - r) ** 2) & (np.abs(x[:, 1]) <= t / 2 - r)
+    new_index = -np.ones(sample.n_particles, np.int64)
+    new_index[keep] = np.arange(int(keep.sum()))
+    b = keep[sample.bond_i] & keep[sample.bond_j]
+    disc = Sample(pos=sample.pos[keep], radius=r[keep], box_lo=c - [d / 2, t / 2, d / 2], box_hi=c + [d / 2, t / 2, d / 2],
+                  bond_i=new_index[sample.bond_i[b]].astype(np.int32), bond_j=new_index[sample.bond_j[b]].astype(np.int32),
+                  bond_score=sample.bond_score[b], seed=sample.seed, report={**sample.report, "disc": [d, t]})
+    return disc, d, t
+
+
+def run_test(
+    kind: str,
+    sample: Sample,
+    params: MicroParams = MicroParams(),
+    sigma3_MPa: float = 0.0,
+    sigma2_MPa: float | None = None,
+    strain_rate: float = DEFAULT_STRAIN_RATE,
+    dt_safety: float = 0.8,
+    dtype=jnp.float64,
+    drop_to: float = 0.8,
+    strain_limit: float = 0.03,
+    out: str | Path | None = None,
+    progress: bool = False,
+    record_every: int = 50,
+    chunk_records: int = 10,
+) -> LabResult:
+    """Run one lab test on ``sample`` and return its result (written to ``out`` if given).
+
+    Stresses in MPa at this edge, SI inside. ``drop_to``: stop when the loaded stress
+    falls below this fraction of its peak; ``strain_limit``: or past this axial strain.
+    """
+    sigma2_MPa = sigma3_MPa if sigma2_MPa is None else sigma2_MPa
+    s3, s2 = sigma3_MPa * 1e6, sigma2_MPa * 1e6
+    if not 0 < dt_safety <= 1:
+        raise ValueError(f"timestep safety factor must be in (0, 1], got {dt_safety}")
+    stages = stages_for(kind, s3, s2, strain_rate, drop_to, strain_limit)
+    disc = None
+    if kind == "brazilian":
+        sample, d, t = disc_sample(sample)
+        disc = (d, t)
+    t0 = time.perf_counter()
+    state = genesis.to_state(sample, params, dtype)
+    dt = dt_safety * critical_timestep(state, params.model(1.0, dtype))
+    model = params.model(dt, dtype)
+    path = None
+    rf = None
+    if out is not None:
+        path = Path(out) / f"{kind}_s3-{sigma3_MPa:g}_s2-{sigma2_MPa:g}_N{sample.n_particles}_seed{sample.seed}.h5"
+        rf = _ResultFile(path, {"test": kind, "sigma3_MPa": sigma3_MPa, "sigma2_MPa": sigma2_MPa,
+                                "params": vars(params), "sample": sample.report, "dt_s": dt,
+                                "strain_rate_per_s": strain_rate})
+    prog = Progress(progress, 0)
+    results: list[StageResult] = []
+    pos_ref = np.asarray(state.particles.pos)
+    for stage in stages:
+        if stage.reset_strain:
+            pos_ref = np.asarray(state.particles.pos)
+        state, res = run_stage(state, model, stage, pos_ref, record_every, chunk_records, prog,
+                               on_rows=(lambda rows, n=stage.name: rf.rows(n, rows)) if rf else None)
+        results.append(res)
+        if res.ended_by == "max_steps" and stage.name != "axial":
+            raise RuntimeError(f"stage {stage.name!r} did not reach equilibrium in {stage.max_steps} steps")
+    prog.close()
+    summary = _summary(kind, results[-1], s3, s2, sample, disc)
+    summary.update({
+        "test": kind, "particles": sample.n_particles, "sigma2_MPa": sigma2_MPa if kind != "biaxial" else None,
+        "sigma3_MPa": sigma3_MPa, "steps": int(sum(r.steps for r in results)), "wall_s": time.perf_counter() - t0,
+        "dt_s": dt, "strain_rate_per_s": strain_rate, "loading_ended_by": results[-1].ended_by,
+        "result_file": str(path) if path else None,
+    })
+    if rf:
+        rf.finish(summary)
+    return LabResult(kind, summary, results, path)

@@ -1,0 +1,188 @@
+"""Loading stages: a lab test is a short list of these, run one after the other.
+
+A stage sets each axis's pair of walls to one mode — FREE (inactive: a free face),
+SERVO (held at a target stress, SPEC 6.4) or VELOCITY (closing at a strain rate) — and
+runs the engine in chunks until its end criterion holds: ``Equilibrium`` (servo stresses
+within a tolerance of their targets and a small unbalanced-force ratio) or ``PostPeak``
+(the loaded stress has fallen to a fraction of its peak, or a strain limit is reached).
+Between chunks the host records a row of the test history (stresses, strains from walls
+and from particle displacements, broken bonds), appends it to the result file and
+updates the progress line.
+"""
+from __future__ import annotations
+
+import enum
+import sys
+import time
+from dataclasses import dataclass, field
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdem import walls as walls_mod
+from jaxdem.lab.measure import homogeneous_strain
+from jaxdem.run import History, run
+from jaxdem.step import Model, SimState
+
+
+class WallMode(enum.Enum):
+    FREE = "free"
+    SERVO = "servo"
+    VELOCITY = "velocity"
+
+
+@dataclass(frozen=True)
+class Equilibrium:
+    """Servo stresses within ``stress_tol`` (relative; absolute ``abs_tol_Pa`` near zero
+    targets) of their targets and median unbalanced ratio below ``unbalanced`` over the last
+    chunk, for ``hold`` consecutive chunks."""
+
+    stress_tol: float = 0.01
+    abs_tol_Pa: float = 1e3
+    unbalanced: float = 1e-2
+    hold: int = 2
+
+
+@dataclass(frozen=True)
+class PostPeak:
+    """Stop once the stress on ``axes`` (mean) has dropped below ``drop_to`` x its peak
+    after the peak, or the axial strain exceeds ``strain_limit``."""
+
+    axes: tuple[int, ...] = (2,)
+    drop_to: float = 0.8
+    strain_limit: float = 0.03
+    min_peak_Pa: float = 1e3
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One loading stage.
+
+    modes: per axis (x, y, z) WallMode; target_Pa: (3,) servo targets (compression +);
+    strain_rate: (3,) 1/s closing rate for VELOCITY axes (each wall moves at rate L / 2);
+    end: Equilibrium or PostPeak; max_steps: hard limit (the stage reports it was hit).
+    reset_strain: measure strains from the start of this stage.
+    """
+
+    name: str
+    modes: tuple[WallMode, WallMode, WallMode]
+    target_Pa: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    strain_rate: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    end: Equilibrium | PostPeak = field(default_factory=Equilibrium)
+    max_steps: int = 200_000
+    reset_strain: bool = False
+
+
+def apply_stage_walls(state: SimState, stage: Stage) -> SimState:
+    """Set the walls' modes, targets and velocities for ``stage``."""
+    w = state.walls
+    dtype = w.position.dtype
+    active, servo, vel, target = [], [], [], []
+    lengths = np.asarray(walls_mod.lengths(w))
+    for axis, mode in enumerate(stage.modes):
+        for side, inward in ((0, 1.0), (1, -1.0)):
+            active.append(mode is not WallMode.FREE)
+            servo.append(mode is WallMode.SERVO)
+            target.append(stage.target_Pa[axis])
+            v = stage.strain_rate[axis] * lengths[axis] / 2 if mode is WallMode.VELOCITY else 0.0
+            vel.append(inward * v)
+    w = w.replace(active=jnp.asarray(active), servo=jnp.asarray(servo),
+                  velocity=jnp.asarray(vel, dtype), target_stress=jnp.asarray(target, dtype))
+    if stage.reset_strain:
+        w = w.replace(initial=w.position)
+    return state.replace(walls=w)
+
+
+def axis_stress(wall_stress: np.ndarray) -> np.ndarray:
+    """(..., 3) mean stress of each axis's two walls from (..., 6) wall stresses."""
+    s = np.asarray(wall_stress)
+    return 0.5 * (s[..., 0::2] + s[..., 1::2])
+
+
+class Progress:
+    """One-line progress on stderr: stage, steps, steps/s, estimated time left."""
+
+    def __init__(self, enabled: bool, total_hint: int = 0):
+        self.enabled = bool(enabled)
+        self.t0 = time.perf_counter()
+        self.total = total_hint
+
+    def update(self, stage: str, steps: int, fraction: float | None):
+        if not self.enabled:
+            return
+        el = time.perf_counter() - self.t0
+        rate = steps / el if el > 0 else 0.0
+        eta = f", ~{el * (1 - fraction) / fraction:.0f} s left" if fraction and fraction > 0.01 else ""
+        print(f"\r{stage}: {steps} steps, {rate:.0f} steps/s{eta}   ", end="", file=sys.stderr, flush=True)
+
+    def close(self):
+        if self.enabled:
+            print(file=sys.stderr)
+
+
+@dataclass
+class StageResult:
+    name: str
+    rows: dict[str, np.ndarray]
+    steps: int
+    ended_by: str  # "criterion" or "max_steps"
+
+
+ROW_FIELDS = ("step", "time_s", "stress_Pa", "force_N", "wall_strain", "fit_strain", "volumetric_strain",
+              "broken_tensile", "broken_shear", "unbalanced_ratio", "kinetic_energy_J")
+
+
+def run_stage(
+    state: SimState, model: Model, stage: Stage, pos_ref: np.ndarray, record_every: int = 50,
+    chunk_records: int = 10, progress: Progress | None = None, on_rows=None,
+) -> tuple[SimState, StageResult]:
+    """Run one stage to its end criterion. ``pos_ref`` (N, 3): positions that particle-fit
+    strains are measured from (updated by the caller at stage starts that reset strain).
+    ``on_rows(rows)`` is called with each chunk's rows (for result files)."""
+    state = apply_stage_walls(state, stage)
+    rows: dict[str, list] = {k: [] for k in ROW_FIELDS}
+    info = {"hold": 0, "peak": -np.inf, "steps": 0, "stop": False}
+    servo_axes = [a for a, m in enumerate(stage.modes) if m is WallMode.SERVO]
+    targets = np.asarray(stage.target_Pa, float)
+
+    def callback(s: SimState, h: History) -> bool:
+        sig = axis_stress(h["wall_stress"][-1])
+        fit = np.diag(homogeneous_strain(pos_ref, np.asarray(s.particles.pos)))
+        wall_strain = h["strain"][-1]
+        new = {
+            "step": int(h["step"][-1]), "time_s": float(h["time"][-1]), "stress_Pa": sig,
+            "force_N": axis_stress(np.asarray(s.walls.force)),
+            "wall_strain": wall_strain, "fit_strain": fit, "volumetric_strain": float(np.sum(fit)),
+            "broken_tensile": int(h["broken_tensile"][-1]), "broken_shear": int(h["broken_shear"][-1]),
+            "unbalanced_ratio": float(np.median(h["unbalanced_ratio"])),
+            "kinetic_energy_J": float(h["kinetic_energy"][-1]),
+        }
+        for k, v in new.items():
+            rows[k].append(v)
+        if on_rows is not None:
+            on_rows({k: np.asarray([v]) for k, v in new.items()})
+        info["steps"] += len(h) * record_every
+        frac = None
+        if isinstance(stage.end, Equilibrium):
+            err = np.abs(sig[servo_axes] - targets[servo_axes])
+            ok = np.all(err <= np.maximum(stage.end.stress_tol * np.abs(targets[servo_axes]), stage.end.abs_tol_Pa))
+            ok = ok and new["unbalanced_ratio"] < stage.end.unbalanced
+            info["hold"] = info["hold"] + 1 if ok else 0
+            done = info["hold"] >= stage.end.hold
+        else:
+            e = stage.end
+            load = float(np.mean(sig[list(e.axes)]))
+            info["peak"] = max(info["peak"], load)
+            strain = float(np.mean(wall_strain[list(e.axes)]))
+            past_peak = info["peak"] > e.min_peak_Pa and load < e.drop_to * info["peak"]
+            done = past_peak or strain > e.strain_limit
+            frac = min(1.0, strain / e.strain_limit)
+        if progress is not None:
+            progress.update(stage.name, info["steps"], frac)
+        info["stop"] = done
+        return done
+
+    state, _ = run(state, model, stage.max_steps, record_every=record_every, chunk_records=chunk_records,
+                   callback=callback)
+    out = {k: np.asarray(v) for k, v in rows.items()}
+    return state, StageResult(stage.name, out, info["steps"], "criterion" if info["stop"] else "max_steps")
