@@ -306,7 +306,9 @@ def main(argv=None) -> int:
             case["jaxdem"] = {"median_particle_steps_per_s": med, "runs": runs}
             note = (f" [scene differs: no {' '.join(runs[0]['flags_not_supported'])}]"
                     if runs[0]["flags_not_supported"] else "")
-            print(f"  jaxdem float64: {med:.4g} particle-steps/s (median of {a.repeats}){note}")
+            each = ", ".join(f"{r['particle_steps_per_s']:.4g}" for r in runs)
+            print(f"  jaxdem float64: {med:.4g} particle-steps/s (median of {a.repeats}: {each}; "
+                  f"neighbour slots={runs[-1].get('contacts')} bonds={runs[-1].get('bonds')}){note}")
             for t, y in case["yade"].items():
                 ratio = med / y["median_particle_steps_per_s"]
                 case.setdefault("ratio_jaxdem_over_yade", {})[t] = ratio
