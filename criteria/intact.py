@@ -142,6 +142,7 @@ def mogi_A(C0, n):
     return _SQRT2_3 * C0 / (0.5 * C0) ** n
 
 
+@jax.jit
 def mogi(sigma_2, sigma_3, C0, n, biaxial=False):
     """Power-law Mogi (1971): tau_oct = A sigma_m2^n, parametrised by its uniaxial strength C0 (Pa)
     and 0 < n < 1, so tau_oct / C0 = (sqrt(2)/3) ((s1 + s3)/C0)^n (A = ``mogi_A(C0, n)``)."""
@@ -151,6 +152,7 @@ def mogi(sigma_2, sigma_3, C0, n, biaxial=False):
     return _solve_criterion(g, sigma_2, sigma_3, (C0, n), C0, biaxial)
 
 
+@jax.jit
 def modified_lade(sigma_2, sigma_3, S0, phi, biaxial=False):
     """Modified Lade (Ewy 1999): I1''^3 / I3'' = 27 + eta, I1'' = sum(s_i + S), I3'' = prod(s_i + S),
     S = S0 / tan phi, eta = 4 tan^2 phi (9 - 7 sin phi) / (1 - sin phi); S0 (cohesion) Pa, phi rad."""
@@ -176,6 +178,7 @@ def wiebols_cook_coefficients(sigma_3, C0, phi):
     return A, B, C
 
 
+@jax.jit
 def wiebols_cook(sigma_2, sigma_3, C0, phi, biaxial=False):
     """Modified Wiebols-Cook (Zhou 1994): sqrt(J2) = A + B J1 + C J1^2, J1 = (s1 + s2 + s3)/3,
     A, B, C from C0 (Pa), phi (rad) and sigma_3 (``wiebols_cook_coefficients``)."""

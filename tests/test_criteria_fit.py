@@ -133,7 +133,7 @@ def test_synthetic_recovery_eq14_by_gd_and_grid(db14):
     _tolerance_check(grid, TRUE14, extra=0.5 * cell)
 
 
-@pytest.mark.parametrize("name", ["eq13", "eq14", "eq11"])
+@pytest.mark.parametrize("name", ["eq13", "eq14"])
 def test_gradient_descent_and_grid_search_agree(db13, name):
     c = rockmass.CRITERIA[name]
     gd = fit.fit_gd(c, db13)

@@ -80,7 +80,7 @@ def test_lade_and_wiebols_cook_equal_mohr_coulomb_in_triaxial_compression():
 
 def test_intermediate_stress_effect():
     s2 = np.linspace(1e6, 5e6, 5)
-    assert np.all(np.diff(np.asarray(it.mohr_coulomb(s2, 1e6, C, PHI))) == 0)
+    assert np.all(np.diff(np.broadcast_to(it.mohr_coulomb(s2, 1e6, C, PHI), s2.shape)) == 0)
     for name in ("mogi", "lade", "wiebols-cook", "drucker-prager"):
         f, p, _ = CASES[name]
         assert np.all(np.diff(np.asarray(f(s2, 1e6, *p))) > 0), name
@@ -101,6 +101,18 @@ def test_gradients_match_finite_differences(name):
 def test_vectorised_and_jittable():
     out = jax.jit(jax.vmap(lambda a, b: it.modified_lade(a, b, C, PHI)))(S2, S3)
     np.testing.assert_allclose(out, it.modified_lade(S2, S3, C, PHI), rtol=1e-14)
+
+
+@pytest.mark.parametrize("name", ["drucker-prager", "mogi", "mogi-linear", "lade", "wiebols-cook"])
+def test_biaxial_strength_lies_on_the_envelope(name):
+    # The biaxial strength s puts (s, s, sigma_3) on the envelope: the defining equation holds there.
+    f, p, _ = CASES[name]
+    s3 = np.array([0.0, 1.0, 3.0]) * 1e6
+    sb = np.asarray(f(0.0 * s3, s3, *p, biaxial=True))
+    assert np.all(sb > s3)
+    np.testing.assert_allclose(_residuals(name, sb, sb, s3), 0.0, atol=1e-9)
+    # ... and it is at least the uniaxial-path strength at sigma_2 = sigma_3 (intermediate-stress effect).
+    assert np.all(sb >= np.asarray(f(s3, s3, *p)) * (1 - 1e-12))
 
 
 @pytest.mark.parametrize("name", sorted(CASES))
