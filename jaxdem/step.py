@@ -17,7 +17,7 @@ import numpy as np
 
 from jaxdem import geometry, integrate, neighbours
 from jaxdem import walls as walls_mod
-from jaxdem._pytree import pytree_dataclass
+from jaxdem._pytree import pytree_dataclass, static_field
 from jaxdem.geometry import PairGeometry
 from jaxdem.laws import linear_contact, parallel_bond
 from jaxdem.laws.base import PairForces
@@ -42,6 +42,8 @@ class Model:
     bond:         linear parallel bond (SPEC 6.2)
     damping:      () local damping coefficient alpha (0.7 for quasi-static tests)
     dt:           () s timestep
+    damping_smoothing: static kappa of ``integrate.local_damping`` (0: PFC's sign(v);
+                  > 0 for reverse-mode gradients, see ``jaxdem.grad``)
     """
 
     contact: linear_contact.Params
@@ -49,6 +51,7 @@ class Model:
     bond: parallel_bond.Params
     damping: jnp.ndarray
     dt: jnp.ndarray
+    damping_smoothing: float = static_field(default=0.0)
 
 
 @pytree_dataclass
@@ -144,7 +147,7 @@ def step(state: SimState, model: Model) -> tuple[SimState, StepInfo]:
     fw, mw = wall_accumulate(n, g_w, f_w, p.pos)
     force, moment = force + fw, moment + mw
 
-    new_p = integrate.leapfrog(p, force, moment, dt, model.damping)
+    new_p = integrate.leapfrog(p, force, moment, dt, model.damping, model.damping_smoothing)
     wall_force = walls_mod.reaction(g_w, f_w.force, n)
     wall_k = jax.ops.segment_sum(k_w, g_w.i, num_segments=6)
     new_w = walls_mod.advance(state.walls, wall_force, wall_k, dt)
