@@ -21,9 +21,6 @@ from jaxdem.run import _simulate_jit
 from jaxdem.step import SimState
 from jaxdem.timestep import critical_timestep
 
-CACHE = Path("results") / "samples"
-
-
 def uniaxial_platens(state: SimState, platen_velocity: float) -> SimState:
     """Free lateral faces, z platens closing at ``platen_velocity`` m/s each."""
     w = state.walls
@@ -31,16 +28,6 @@ def uniaxial_platens(state: SimState, platen_velocity: float) -> SimState:
     active = jnp.array([False, False, False, False, True, True])
     vel = jnp.array([0, 0, 0, 0, platen_velocity, -platen_velocity], dtype)
     return state.replace(walls=w.replace(active=active, servo=jnp.zeros(6, bool), velocity=vel, initial=w.position))
-
-
-def cached_sample(n_particles: int, seed: int = 0, cache: Path = CACHE) -> genesis.Sample:
-    """Load the bonded cube of ``n_particles`` from the cache, generating it on a miss."""
-    path = Path(cache) / f"cube_N{n_particles}_seed{seed}.h5"
-    if path.is_file():
-        return io.load_sample(path)
-    s = genesis.generate(n_particles=n_particles, seed=seed)
-    io.save_sample(path, s)
-    return s
 
 
 def sample_from_packing(path) -> genesis.Sample:
@@ -61,7 +48,7 @@ def bench(
     dt: float | None = None, platen_velocity: float = 0.05, seed: int = 0, record_every: int = 100,
 ) -> dict:
     dt_type = {"float64": jnp.float64, "float32": jnp.float32}[dtype]
-    sample = sample_from_packing(packing) if packing else cached_sample(n_particles, seed)
+    sample = sample_from_packing(packing) if packing else io.cached_sample(n_particles, seed)
     params = MicroParams()
     state = uniaxial_platens(genesis.to_state(sample, params, dt_type), platen_velocity)
     if dt is None:

@@ -138,19 +138,16 @@ def _contact_counts(state: SimState) -> np.ndarray:
 
 
 def _with_radius(state: SimState, radius, density: float, mass_radius=None) -> SimState:
-    """Same state with new radii, the neighbour list rebuilt at once. Masses are those of
-    spheres of ``mass_radius`` (default: the new radii); during radius expansion the final
-    masses keep the timestep of the final packing valid throughout (a density scaling)."""
+    """Same state with new radii. Masses are those of spheres of ``mass_radius`` (default:
+    the new radii); during radius expansion the final masses keep the timestep of the
+    final packing valid throughout (a density scaling). The neighbour list keeps its
+    shapes (allocated for the final radii, so nothing recompiles) and rebuilds itself at
+    the next step, as its update accounts for radius growth."""
     p = state.particles
     r = jnp.asarray(radius, p.radius.dtype)
     rm = r if mass_radius is None else jnp.asarray(mass_radius, r.dtype)
     mass = density * 4.0 / 3.0 * jnp.pi * rm**3
-    p = p.replace(radius=r, mass=mass, inertia=0.4 * mass * rm**2)
-    # Re-allocate: the cell size must follow the grown radii.
-    w = state.walls.position
-    nl = neighbours.allocate(p.pos, r, 0.2 * float(jnp.min(r)), w[0::2], w[1::2])
-    hist = linear_contact.init_history(nl.i.shape[0], p.pos.dtype)
-    return state.replace(particles=p, nlist=nl, contacts=hist)
+    return state.replace(particles=p.replace(radius=r, mass=mass, inertia=0.4 * mass * rm**2))
 
 
 def generate(
@@ -160,12 +157,12 @@ def generate(
     size_ratio: float = 1.66,
     seed: int = 0,
     params: MicroParams = MicroParams(),
-    porosity_target: float = 0.37,
+    porosity_target: float = 0.42,
     iso_stress: float = 0.056e6,
     bond_gap: float | None = None,
     growth_increments: int = 12,
     relax_steps: int = 400,
-    servo_max_steps: int = 20000,
+    servo_max_steps: int = 8000,
     floater_rounds: int = 4,
     dtype=jnp.float64,
     verbose: bool = False,
@@ -191,7 +188,14 @@ def generate(
     dt = 0.5 * float(np.min(r_final)) * math.sqrt(2 * params.density / (9 * params.E_c))
     model = packing.model(dt, dtype)
     p = make_particles(pos, r_final * start, params.density, dtype)
-    state = init_state(p, walls_mod.box_walls(lo, hi, dtype), skin=0.2 * start * float(np.min(r_final)))
+    walls = walls_mod.box_walls(lo, hi, dtype)
+    skin = 0.2 * float(np.min(r_final))
+    # One list for the whole genesis: cells sized for the final radii (floaters may grow
+    # ~15 %), room for a dense packing's pairs; overflow still grows it in run().
+    nl = neighbours.allocate(p.pos, p.radius, skin, lo, hi, max_radius=1.15 * float(np.max(r_final)),
+                             pair_capacity=8 * n)
+    state = init_state(p, walls, skin=skin)
+    state = state.replace(nlist=nl, contacts=linear_contact.init_history(nl.i.shape[0], dtype))
     total = 0
     for k in range(1, growth_increments + 1):
         f = start + (1 - start) * k / growth_increments
@@ -210,10 +214,10 @@ def generate(
 
     def settled(s, h):
         # Rattlers (no contacts, hence no local damping) keep the unbalanced ratio noisy
-        # (~4e-2 at this stress), so equilibrium is judged on the wall stresses over the
-        # last three records.
+        # (~0.1 at this stress), so equilibrium is judged on the wall stresses over the
+        # last three records, within the +-5 % they fluctuate in small samples.
         sig = h["wall_stress"][-3:]
-        return bool(np.all(np.abs(sig - iso_stress) < 0.02 * iso_stress))
+        return bool(np.all(np.abs(sig - iso_stress) < 0.05 * iso_stress))
 
     for rounds in range(floater_rounds):
         state, h = run(state, model, servo_max_steps, record_every=100, chunk_records=10, callback=settled)

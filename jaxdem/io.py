@@ -82,6 +82,22 @@ def load_sample(path) -> Sample:
     return s
 
 
+SAMPLE_CACHE = Path("results") / "samples"
+
+
+def cached_sample(n_particles: int, seed: int = 0, cache=SAMPLE_CACHE, verbose: bool = False) -> Sample:
+    """The bonded cube of ``n_particles`` (seed ``seed``) from the cache folder, made by
+    genesis and saved there on a miss: genesis is expensive, every test reuses it."""
+    from jaxdem import genesis
+
+    path = Path(cache) / f"cube_N{n_particles}_seed{seed}.h5"
+    if path.is_file():
+        return load_sample(path)
+    s = genesis.generate(n_particles=n_particles, seed=seed, verbose=verbose)
+    save_sample(path, s)
+    return s
+
+
 def _write_tree(g: h5py.Group, obj) -> None:
     for fld in dataclasses.fields(obj):
         v = getattr(obj, fld.name)

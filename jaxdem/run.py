@@ -149,16 +149,30 @@ def run(
     chunk_records: int = 20,
     callback: Callable[[SimState, History], bool | None] | None = None,
     max_disp_fraction: float = 0.1,
+    check_timestep: bool = True,
 ) -> tuple[SimState, History]:
     """Run ``n_steps`` (rounded up to whole records) with host checks between chunks.
 
     callback(state, chunk_history) is called after each good chunk; returning True stops
     the run early (used by loading stages for their end criteria and by progress bars).
+    check_timestep: refuse up front (ValueError) a ``model.dt`` above the critical
+    timestep of the starting configuration (``timestep.critical_timestep``, safety 1);
+    contacts that form later are covered by the instability checks.
     Returns the final state and the concatenated history.
     """
     if n_steps < 0 or record_every < 1 or chunk_records < 1:
         raise ValueError(f"need n_steps >= 0, record_every >= 1, chunk_records >= 1; got "
                          f"{n_steps}, {record_every}, {chunk_records}")
+    if check_timestep:
+        from jaxdem.timestep import critical_timestep  # timestep imports step, as run does
+
+        dt, dt_crit = float(model.dt), critical_timestep(state, model)
+        if not dt <= dt_crit:
+            raise ValueError(
+                f"run: model.dt = {dt:.4g} s is above the critical timestep {dt_crit:.4g} s of the "
+                f"starting state at step {int(state.step)} (ratio {dt / dt_crit:.3g}); use a safety "
+                f"factor below 1, density_scaling, or check_timestep=False"
+            )
     n_records = -(-n_steps // record_every)
     min_radius = float(jnp.min(state.particles.radius))
     parts: list[History] = []
@@ -168,7 +182,8 @@ def run(
         start = state
         new_state, rec = _simulate_jit(start, model, k, record_every)
         if bool(new_state.nlist.overflow):
-            state = grow_neighbours(start)
+            # Size from the overflowed list's peaks, rebuild at the chunk's start.
+            state = grow_neighbours(start, overflowed=new_state.nlist)
             continue
         if bool(new_state.walls.overflow):
             state = start.replace(walls=walls_mod.with_capacity(start.walls, 2 * start.walls.capacity))
@@ -183,9 +198,13 @@ def run(
     return state, History.concat(parts)
 
 
-def grow_neighbours(state: SimState, factor: float = 2.0) -> SimState:
-    """A state whose neighbour list has a larger capacity, contact history remapped by key."""
+def grow_neighbours(state: SimState, factor: float = 2.0,
+                    overflowed: neighbours.NeighbourList | None = None) -> SimState:
+    """A state whose neighbour list has a larger capacity, built at the state's positions,
+    contact history remapped by key. ``overflowed``: the list that overflowed later in the
+    chunk (its peak counts size the new one; default the state's own list)."""
     p = state.particles
-    new_nl = neighbours.grow(state.nlist, p.pos, p.radius, factor)
+    sized_by = state.nlist if overflowed is None else overflowed
+    new_nl = neighbours.grow(sized_by, p.pos, p.radius, factor)
     hist = neighbours.remap_history(state.nlist, new_nl, state.contacts)
     return state.replace(nlist=new_nl, contacts=hist)

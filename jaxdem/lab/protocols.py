@@ -180,18 +180,21 @@ def run_test(
     sigma2_MPa: float | None = None,
     strain_rate: float = DEFAULT_STRAIN_RATE,
     dt_safety: float = 0.8,
+    dt: float | None = None,
     dtype=jnp.float64,
     drop_to: float = 0.8,
     strain_limit: float = 0.03,
     out: str | Path | None = None,
     progress: bool = False,
-    record_every: int = 50,
-    chunk_records: int = 10,
+    record_every: int | None = None,
+    chunk_records: int = 1,
 ) -> LabResult:
     """Run one lab test on ``sample`` and return its result (written to ``out`` if given).
 
     Stresses in MPa at this edge, SI inside. ``drop_to``: stop when the loaded stress
     falls below this fraction of its peak; ``strain_limit``: or past this axial strain.
+    ``record_every``: steps between history rows (default: 200 rows per 1 % axial strain).
+    ``dt``: fixed timestep (s) instead of ``dt_safety`` x the critical timestep.
     """
     sigma2_MPa = sigma3_MPa if sigma2_MPa is None else sigma2_MPa
     s3, s2 = sigma3_MPa * 1e6, sigma2_MPa * 1e6
@@ -204,8 +207,13 @@ def run_test(
         disc = (d, t)
     t0 = time.perf_counter()
     state = genesis.to_state(sample, params, dtype)
-    dt = dt_safety * critical_timestep(state, params.model(1.0, dtype))
+    if dt is None:
+        dt = dt_safety * critical_timestep(state, params.model(1.0, dtype))
+    elif not dt > 0:
+        raise ValueError(f"timestep must be positive, got {dt} s")
     model = params.model(dt, dtype)
+    if record_every is None:
+        record_every = int(max(10, min(2000, 0.01 / (strain_rate * dt) / 200)))
     path = None
     rf = None
     if out is not None:

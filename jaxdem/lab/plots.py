@@ -1,0 +1,62 @@
+"""Plots of lab tests (matplotlib, Agg): stress-strain curves, cracks, Mohr-Coulomb fit."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from jaxdem.lab.protocols import LabResult  # noqa: E402
+
+
+def stress_strain(result: LabResult, path) -> Path:
+    """Axial stress against axial, lateral and volumetric strain; cracks against axial strain."""
+    r = result.stages[-1].rows
+    axes = [1, 2] if result.test == "biaxial" else [2]
+    ax_strain = r["wall_strain"][:, axes].mean(1) * 100
+    s1 = r["stress_Pa"][:, axes].mean(1) / 1e6
+    free = result.summary.get("sigma3_MPa", 0) == 0
+    lat = (r["fit_strain"] if free else r["wall_strain"])[:, 0] * 100
+    vol = r["volumetric_strain"] * 100
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    a.plot(ax_strain, s1, label="axial")
+    a.plot(lat, s1, label="lateral (x)")
+    a.plot(vol, s1, label="volumetric")
+    a.set_xlabel("strain, % (compression +)")
+    a.set_ylabel("sigma_1, MPa")
+    a.set_title(f"{result.test}: peak {result.summary['peak_MPa']:.2f} MPa")
+    a.legend()
+    b.plot(ax_strain, r["broken_tensile"], label="tensile")
+    b.plot(ax_strain, r["broken_shear"], label="shear")
+    b.set_xlabel("axial strain, %")
+    b.set_ylabel("broken bonds")
+    b.legend()
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def mohr_coulomb(props: dict, path) -> Path:
+    """Triaxial peaks against sigma_3 with the fitted line sigma_1 = C0 + q sigma_3."""
+    s3 = np.asarray(props["triaxial_sigma3_MPa"])
+    s1 = np.asarray(props["triaxial_peak_MPa"])
+    x = np.linspace(0, s3.max() * 1.1, 50)
+    fig, a = plt.subplots(figsize=(5, 4))
+    a.plot(s3, s1, "o", label="simulated peaks")
+    a.plot(x, props["C0_MPa"] + props["q"] * x, "-",
+           label=f"c = {props['cohesion_MPa']:.2f} MPa, phi = {props['friction_deg']:.1f} deg")
+    a.set_xlabel("sigma_3, MPa")
+    a.set_ylabel("sigma_1 at peak, MPa")
+    a.legend()
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
