@@ -64,9 +64,9 @@ def stress_frame(sigma1_dir, sigma2_dir) -> jax.Array:
 
 
 def rotate(F, frame) -> jax.Array:
-    """The tensor in a rotated frame, F' = Q F Q^T, where the rows of ``frame`` (Q) are the new axes."""
+    """The tensor in a rotated frame, F' = Q F Q^T; the rows of ``frame`` (Q, shape (..., 3, 3)) are the new axes."""
     Q = jnp.asarray(frame, dtype=float)
-    return Q @ jnp.asarray(F) @ Q.T
+    return Q @ jnp.asarray(F) @ jnp.swapaxes(Q, -1, -2)
 
 
 def principal_components(F, frame=LAB_FRAME) -> tuple[jax.Array, jax.Array, jax.Array]:
