@@ -1,0 +1,289 @@
+"""System-level physics of the engine (step + run): conservation laws, frame
+invariance, neighbour lists and walls inside runs, precision, timestep limits.
+
+Systems are built directly (no genesis) and share shapes so that the jitted run
+compiles few times:
+
+* CLUSTER: 27 spheres (R = 1 mm, radii jittered by 2e-4) on a 3x3x3 lattice, the 54
+  nearest-neighbour pairs bonded, walls inactive (a free body). ``gap`` > 0 leaves the
+  spheres apart (bonds only), ``gap`` < 0 makes them overlap (contacts loaded).
+* BOX: 64 equal spheres on a 4x4x4 lattice inside six servo walls.
+* GAS: 64 small spheres with random velocities bouncing in a fixed frictional box
+  (many collisions and neighbour-list rebuilds).
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxdem  # noqa: F401  (float64)
+from jaxdem import neighbours
+from jaxdem import walls as walls_mod
+from jaxdem.genesis import bond_pairs
+from jaxdem.laws import linear_contact, parallel_bond
+from jaxdem.params import MicroParams
+from jaxdem.run import InstabilityError, run
+from jaxdem.state import cast, make_particles
+from jaxdem.step import Bonds, init_state, step
+from jaxdem.timestep import critical_timestep, density_scaling
+
+R = 1e-3
+EPS64 = np.finfo(np.float64).eps
+REC, CHUNK = 10, 40  # every run below uses these: one compile per system shape
+_step = jax.jit(step)
+
+# ---------------------------------------------------------------- builders
+
+
+def _lattice(n_side, spacing, jitter, seed):
+    rng = np.random.default_rng(seed)
+    g = np.stack(np.meshgrid(*[np.arange(n_side)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    pos = g * spacing
+    rad = R * (1 + jitter * rng.uniform(-1, 1, len(pos)))
+    return pos.astype(float), rad
+
+
+def _with_lists(s, box_lo, box_hi, skin, pair_capacity, candidate_capacity):
+    """Replace the neighbour list by one with exact capacities (so shapes are shared)."""
+    p = s.particles
+    nl = neighbours.allocate(p.pos, p.radius, skin, box_lo, box_hi, pair_capacity=pair_capacity,
+                             candidate_capacity=candidate_capacity)
+    return s.replace(nlist=nl, contacts=linear_contact.init_history(nl.capacity, p.pos.dtype))
+
+
+CLUSTER_LO, CLUSTER_HI = np.full(3, -4 * R), np.full(3, 8 * R)  # centre 2R, room to rotate
+
+
+def cluster(gap: float, strength: float = 1e12, vel: float = 1e-3, seed: int = 0):
+    """CLUSTER state (see module docstring) with random velocities of scale ``vel`` m/s
+    (angular vel / R). ``gap``: surface gap between lattice neighbours as a fraction of 2R."""
+    pos, rad = _lattice(3, 2 * R * (1 + gap), 2e-4, seed)
+    i, j = bond_pairs(pos, rad, 0.05 * R)
+    assert i.size == 54  # nearest neighbours only
+    p = make_particles(pos, rad)
+    rng = np.random.default_rng(seed + 1)
+    p = p.replace(vel=jnp.asarray(rng.normal(0, vel, pos.shape)),
+                  omega=jnp.asarray(rng.normal(0, vel / R, pos.shape)))
+    w = walls_mod.box_walls(CLUSTER_LO, CLUSTER_HI).replace(active=jnp.zeros(6, bool))
+    bonds = Bonds(i=jnp.asarray(i), j=jnp.asarray(j),
+                  history=parallel_bond.init_history(54, jnp.float64, strength, strength))
+    s = init_state(p, w, bonds)
+    s = s.replace(walls=walls_mod.with_capacity(s.walls, 8))
+    return _with_lists(s, CLUSTER_LO, CLUSTER_HI, 0.2 * rad.min(), 96, 32)
+
+
+def model(dt, **kw):
+    return MicroParams(**{"damping": 0.0, **kw}).model(dt)
+
+
+def momenta(s):
+    """Total linear momentum (3,) and angular momentum about the origin (3,).
+
+    The state holds x_n and the half-step v_{n-1/2} with x_n = x_{n-1} + v dt, so
+    sum m x_n x v_{n-1/2} + I w is the leapfrog's exactly conserved angular momentum
+    when pair forces are opposite and moments balance about the contact point.
+    """
+    p = s.particles
+    m = np.asarray(p.mass)[:, None]
+    x, v, w = (np.asarray(a) for a in (p.pos, p.vel, p.omega))
+    return (m * v).sum(0), (m * np.cross(x, v)).sum(0) + (np.asarray(p.inertia)[:, None] * w).sum(0)
+
+
+def total_energy(h):
+    return h["kinetic_energy"] + h["contact_energy"] + h["bond_energy"]
+
+
+def net_force_moment(s, mdl):
+    """Undamped net force (N, 3) and moment (N, 3) of one step, from the velocity change."""
+    new, _ = _step(s, mdl)
+    p, dt = s.particles, float(mdl.dt)
+    f = (np.asarray(new.particles.vel) - np.asarray(p.vel)) * np.asarray(p.mass)[:, None] / dt
+    m = (np.asarray(new.particles.omega) - np.asarray(p.omega)) * np.asarray(p.inertia)[:, None] / dt
+    return f, m
+
+
+def max_frequency(s, mdl):
+    """Largest angular frequency (rad/s) of the linearised cluster: eigenvalues of
+    M^-1/2 K M^-1/2 with K from one-step force responses to unit displacements and
+    rotations (the bond law is linear in the increment, so one-sided differences of
+    tiny amplitude are exact up to geometric terms)."""
+    p = s.particles.replace(vel=jnp.zeros_like(s.particles.vel), omega=jnp.zeros_like(s.particles.omega))
+    s = s.replace(particles=p)
+    n, dt = p.n, float(mdl.dt)
+    k = np.zeros((6 * n, 6 * n))
+    h = (1e-12, 1e-9)  # m, rad
+    for col in range(6 * n):
+        a, d = divmod(col, 6)
+        e = np.zeros((n, 3))
+        e[a, d % 3] = h[d // 3]
+        if d < 3:
+            q = p.replace(pos=p.pos + e, vel=jnp.asarray(e / dt))
+        else:
+            q = p.replace(omega=jnp.asarray(e / dt))
+        f, m = net_force_moment(s.replace(particles=q), mdl)
+        k[:, col] = -np.concatenate([f, m], 1).reshape(-1) / h[d // 3]
+    mass = np.repeat(np.stack([np.asarray(p.mass)] * 3 + [np.asarray(p.inertia)] * 3, 1), 1).reshape(-1)
+    a = k / np.sqrt(np.outer(mass, mass))
+    return float(np.sqrt(np.max(np.linalg.eigvalsh(0.5 * (a + a.T)))))
+
+
+# ---------------------------------------------------------------- conservation
+
+
+def test_momentum_conserved_free_cluster_with_contacts_bonds_and_breaks():
+    """A loaded free cluster (contacts overlapping by 0.1 % of 2R, weak bonds, friction)
+    flies apart, breaking bonds and sliding: total linear and angular momentum stay
+    constant to round-off (pair forces are opposite, moments balance at the contact)."""
+    s = cluster(gap=-1e-3, strength=1e6, vel=0.05)
+    mdl = model(1e-7)
+    mdl = mdl.replace(dt=jnp.asarray(0.3 * critical_timestep(s, mdl)))
+    p0, l0 = momenta(s)
+    out, h = run(s, mdl, 800, record_every=REC, chunk_records=CHUNK)
+    p1, l1 = momenta(out)
+    hb = out.bonds.history
+    assert int(np.sum(np.asarray(hb.break_mode) > 0)) > 0  # breakage happened
+    assert h["contact_energy"][0] > 0 and h["contact_energy"][-1] == 0  # contacts loaded, then opened
+    pp = out.particles
+    m = np.asarray(pp.mass)[:, None]
+    # Round-off scale: every step adds forces of size ~|F| dt into momenta of size sum m|v|.
+    p_scale = float((m * np.abs(np.asarray(pp.vel))).sum())
+    assert np.max(np.abs(p1 - p0)) < 1e-12 * p_scale, (p1 - p0, p_scale)
+    l_scale = float((m * np.linalg.norm(np.cross(np.asarray(pp.pos), np.asarray(pp.vel)), axis=1)[:, None]).sum())
+    assert np.max(np.abs(l1 - l0)) < 1e-12 * l_scale, (l1 - l0, l_scale)
+
+
+def _energy_spread(dt_fraction, n_steps):
+    s = cluster(gap=1e-3)
+    mdl = model(1e-7)
+    dt_c = critical_timestep(s, mdl)
+    mdl = mdl.replace(dt=jnp.asarray(dt_fraction * dt_c))
+    out, h = run(s, mdl, n_steps, record_every=REC, chunk_records=CHUNK)
+    e = total_energy(h)
+    assert np.all(h["contact_energy"] == 0)  # the gap is never closed: bonds only
+    return (e.max() - e.min()) / e.mean(), mdl, s
+
+
+def test_energy_conserved_undamped_elastic_bonded_cluster_error_order_dt2():
+    """Kinetic + bond + contact energy of an undamped, unbreakable bonded cluster.
+
+    Leapfrog on a harmonic mode of frequency w keeps the energy measured with the
+    mid-step velocity within a relative band of (w dt)^2 / 4 (closed form: x_n = A
+    cos(w' n dt), cos(w' dt) = 1 - (w dt)^2 / 2). Summed over modes the band is at most
+    (w_max dt)^2 / 4 of the total, w_max from the linearised stiffness; the band
+    shrinks 4x when dt halves (second order).
+    """
+    spread_a, mdl, s = _energy_spread(0.2, 1600)
+    spread_b, _, _ = _energy_spread(0.1, 3200)
+    w_max = max_frequency(s, mdl)
+    bound = (w_max * float(mdl.dt)) ** 2 / 4
+    assert spread_a < bound, (spread_a, bound)
+    assert 3.5 < spread_a / spread_b < 4.5, (spread_a, spread_b)
+
+
+# ---------------------------------------------------------------- frame invariance
+
+
+def _rotation(axis, angle):
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+
+
+def test_rotating_the_system_rotates_its_forces_and_moments():
+    """Build shear and bond history over 20 steps, rotate everything (positions about
+    the cluster centre, velocities, spins, stored shear forces and bond moments), take
+    one step of both: forces and moments of the rotated system are R times the originals."""
+    s = cluster(gap=-1e-3, strength=1e12, vel=0.05, seed=3)
+    mdl = model(1e-7, friction=0.3)
+    mdl = mdl.replace(dt=jnp.asarray(0.3 * critical_timestep(s, mdl)))
+    for _ in range(20):
+        s, _ = _step(s, mdl)
+    rot = _rotation([1.0, 2.0, -0.5], 0.9)
+    c = np.full(3, 2 * R)
+    p, hb = s.particles, s.bonds.history
+    turn = lambda a: jnp.asarray(np.asarray(a) @ rot.T)
+    pr = p.replace(pos=jnp.asarray((np.asarray(p.pos) - c) @ rot.T + c), vel=turn(p.vel), omega=turn(p.omega))
+    sr = s.replace(particles=pr, bonds=s.bonds.replace(history=hb.replace(
+        shear_force=turn(hb.shear_force), bending_moment=turn(hb.bending_moment))))
+    nl = neighbours.allocate(pr.pos, pr.radius, float(s.nlist.skin), CLUSTER_LO, CLUSTER_HI,
+                             pair_capacity=s.nlist.capacity, candidate_capacity=s.nlist.candidate_capacity)
+    contacts = neighbours.remap_history(s.nlist, nl, linear_contact.History(shear=turn(s.contacts.shear)))
+    sr = sr.replace(nlist=nl, contacts=contacts)
+    f, m = net_force_moment(s, mdl)
+    fr, mr = net_force_moment(sr, mdl)
+    assert np.abs(f).max() > 0.1 and np.abs(m).max() > 0
+    assert np.abs(fr - f @ rot.T).max() < 1e-9 * np.abs(f).max(), np.abs(fr - f @ rot.T).max()
+    assert np.abs(mr - m @ rot.T).max() < 1e-9 * np.abs(m).max(), np.abs(mr - m @ rot.T).max()
+
+
+# ---------------------------------------------------------------- precision
+
+
+def test_float32_run_agrees_with_float64():
+    """The same undamped elastic run in float32 and float64.
+
+    float32 rounds positions (~4 mm) to ~2.4e-10 m, about 1e-3 of the vibration
+    amplitude (v / w ~ 1e-7 m at v = 0.1 m/s), and increments dt * v to 6e-8
+    relative; over 400 steps (a few tens of periods) the displacements agree to 2 %
+    of their largest value and the energy to 1 %.
+    """
+    s64 = cluster(gap=1e-3, vel=0.1)
+    m64 = model(1e-7)
+    m64 = m64.replace(dt=jnp.asarray(0.3 * critical_timestep(s64, m64)))
+    m32 = MicroParams(damping=0.0).model(float(m64.dt), jnp.float32)
+    s32 = cast(s64, jnp.float32)
+    assert s32.particles.pos.dtype == jnp.float32 and s32.nlist.i.dtype == jnp.int32
+    o64, h64 = run(s64, m64, 400, record_every=REC, chunk_records=CHUNK)
+    o32, h32 = run(s32, m32, 400, record_every=REC, chunk_records=CHUNK)
+    assert o32.particles.pos.dtype == jnp.float32
+    x0 = np.asarray(s64.particles.pos)
+    d64 = np.asarray(o64.particles.pos) - x0
+    d32 = np.asarray(o32.particles.pos, np.float64) - x0
+    assert np.abs(d32 - d64).max() < 0.02 * np.abs(d64).max(), (np.abs(d32 - d64).max(), np.abs(d64).max())
+    e64, e32 = total_energy(h64), total_energy(h32)
+    assert np.abs(e32 - e64).max() < 0.01 * e64.mean()
+
+
+# ---------------------------------------------------------------- timestep
+
+
+def test_stable_below_critical_timestep_error_above():
+    """0.9 x critical: the energy of the undamped elastic cluster stays in the leapfrog
+    band (w_max dt)^2 / 4. 5 x critical: run refuses it up front (ValueError naming dt
+    and the critical value) and, with the check off, raises InstabilityError naming the
+    step instead of returning garbage."""
+    s = cluster(gap=1e-3)
+    mdl = model(1e-7)
+    dt_c = critical_timestep(s, mdl)
+    assert 1e-7 < dt_c < 1e-6  # sqrt(m / k_sum): m = 8.4e-6 kg, k ~ 6 x 2e6 N/m
+    m09 = mdl.replace(dt=jnp.asarray(0.9 * dt_c))
+    out, h = run(s, m09, 2000, record_every=REC, chunk_records=CHUNK)
+    e = total_energy(h)
+    bound = (max_frequency(s, m09) * 0.9 * dt_c) ** 2 / 4
+    assert (e.max() - e.min()) / e.mean() < bound
+    m5 = mdl.replace(dt=jnp.asarray(5 * dt_c))
+    with pytest.raises(ValueError, match="above the critical timestep"):
+        run(s, m5, 2000, record_every=REC, chunk_records=CHUNK)
+    with pytest.raises(InstabilityError, match=r"step \d+"):
+        run(s, m5, 4000, record_every=REC, chunk_records=CHUNK, check_timestep=False)
+
+
+def test_density_scaling_reports_factor_and_makes_larger_dt_stable():
+    s = cluster(gap=1e-3)
+    mdl = model(1e-7)
+    dt_c = critical_timestep(s, mdl)
+    dt = 3.0 * dt_c
+    scaled, factor = density_scaling(s, mdl, dt, safety=0.8)
+    # Every particle's critical step sqrt(m / k) must reach dt / 0.8: masses scale by
+    # (dt / 0.8 / dt_i)^2 >= (3 / 0.8)^2 for the stiffest ones.
+    assert factor > 1.0
+    assert critical_timestep(scaled, mdl) >= dt / 0.8 * (1 - 1e-12)
+    m3 = mdl.replace(dt=jnp.asarray(dt))
+    with pytest.raises(ValueError, match="critical"):
+        run(s, m3, 400, record_every=REC, chunk_records=CHUNK)
+    out, h = run(scaled, m3, 2000, record_every=REC, chunk_records=CHUNK)
+    e = total_energy(h)
+    bound = (max_frequency(scaled, m3) * dt) ** 2 / 4
+    assert (e.max() - e.min()) / e.mean() < bound
