@@ -1,0 +1,5 @@
+import sys
+
+from criteria.cli import main
+
+sys.exit(main())

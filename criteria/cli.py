@@ -1,0 +1,150 @@
+"""Command line: python -m criteria tensor | fit | intact-fit | demo  (lengths mm, stresses MPa).
+
+Bad input anywhere exits with status 2 and one line on stderr.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+__all__ = ["main"]
+
+ROCKMASS = ("eq10", "eq11", "eq13", "eq14", "he2016", "kulatilake2006")
+INTACT = ("mohr-coulomb", "hoek-brown", "drucker-prager", "mogi", "mogi-linear", "lade", "wiebols-cook")
+
+
+class _UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, no usage dump
+        raise _UsageError(f"{self.prog}: {message}")
+
+
+def _positive(kind):
+    def conv(text):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a {'whole ' if kind is int else ''}number") from None
+        if not (v > 0 and math.isfinite(v)):
+            raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
+        return v
+    return conv
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="criteria", description="Fracture tensors and 3D rock mass strength criteria.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    t = sub.add_parser("tensor", help="fracture tensor of a joint system in a box")
+    t.add_argument("--set", action="append", required=True, metavar="DDD/DD",
+                   help="joint set as dip direction/dip in degrees, e.g. 030/15 (repeat for more sets)")
+    t.add_argument("--spacing", type=_positive(float), default=42.0, help="joint spacing, mm (default 42)")
+    t.add_argument("--count", type=_positive(int), default=3, help="joints per set (default 3)")
+    t.add_argument("--edge", type=_positive(float), default=160.0, help="cube edge, mm (default 160)")
+    t.add_argument("--radius", type=_positive(float), default=None, help="disc joints of this radius, mm "
+                   "(default: persistent)")
+    t.add_argument("--json", action="store_true")
+    for name, choices in (("fit", ROCKMASS), ("intact-fit", INTACT)):
+        f = sub.add_parser(name, help=f"fit a {'rock mass' if name == 'fit' else 'intact'} criterion to DATA")
+        f.add_argument("data", metavar="DATA", help="strength data, .csv or .h5")
+        f.add_argument("--criterion", required=True, choices=choices)
+        f.add_argument("--method", choices=("gd", "grid", "both"), default="gd" if name == "intact-fit" else "both")
+        f.add_argument("--starts", type=_positive(int), default=8, help="gradient-descent starting points")
+        f.add_argument("--seed", type=int, default=0)
+        f.add_argument("--json", action="store_true")
+    d = sub.add_parser("demo", help="synthetic database for the paper's 12 joint systems, fitted")
+    d.add_argument("--out", default="results/criteria_demo", help="output folder")
+    d.add_argument("--noise", type=float, default=0.02, help="relative noise of the synthetic strengths")
+    d.add_argument("--seed", type=int, default=0)
+    return p
+
+
+def _tensor(a) -> int:
+    from criteria.fracture_tensor import fracture_tensor, principal_components
+    from criteria.joints import JointSet, parse_orientation
+
+    radius = None if a.radius is None else a.radius / 1e3
+    sets = []
+    for text in a.set:
+        try:
+            dd, dip = parse_orientation(text)
+        except ValueError as e:
+            raise ValueError(f"--set: {e}") from None
+        sets.append(JointSet(dd, dip, a.spacing / 1e3, a.count, radius))
+    F = fracture_tensor(sets, [0.0] * 3, [a.edge / 1e3] * 3)
+    F11, F22, F33 = (float(x) for x in principal_components(F))
+    rows = [[float(x) for x in row] for row in F.tolist()]
+    if a.json:
+        print(json.dumps({"F": rows, "F11": F11, "F22": F22, "F33": F33}))
+    else:
+        print(f"fracture tensor of {' + '.join(a.set)} ({a.count} joints per set, spacing {a.spacing:g} mm, "
+              f"{'persistent' if radius is None else f'discs r = {a.radius:g} mm'}) in a {a.edge:g} mm cube")
+        print("F (x east, y north, z up):")
+        for row in rows:
+            print("  " + "  ".join(f"{x:10.6f}" for x in row))
+        print(f"F11 (sigma_1, z) = {F11:.6f}   F22 (sigma_2, y) = {F22:.6f}   F33 (sigma_3, x) = {F33:.6f}")
+    return 0
+
+
+def _fit(a, intact_fit: bool) -> int:
+    from criteria import data as cdata
+    from criteria import fit, intact, rockmass
+
+    data = cdata.load(a.data, intact=intact_fit)
+    c = (intact.CRITERIA if intact_fit else rockmass.CRITERIA)[a.criterion]
+    # Grid sizes: implicit intact criteria cost ~100 evaluations per point, so their grids are smaller.
+    points, refine = (40_000, 3) if intact_fit else (1_000_000, 2)
+    out = {}
+    if a.method in ("gd", "both"):
+        out["gd"] = fit.fit_gd(c, data, starts=a.starts, seed=a.seed)
+    if a.method in ("grid", "both"):
+        out["grid"] = fit.fit_grid(c, data, points=points, refine=refine)
+    if a.json:
+        obj = {k: v.to_json() for k, v in out.items()}
+        if len(out) == 2:
+            obj["difference"] = fit.compare(out["gd"], out["grid"])
+        else:
+            obj = next(iter(obj.values()))
+        print(json.dumps(obj, default=lambda x: None))
+        return 0
+    print(f"{c.name} fitted to {data.n} tests from {a.data}")
+    for k, r in out.items():
+        ps = ", ".join(f"{n} = {x:.5g} +/- {s:.2g}" for (n, x), s in zip(r.params.items(), r.stderr_params.values()))
+        print(f"  {k:4s}: {ps}")
+        print(f"        R^2 = {r.r2:.5f}, RMSE = {r.rmse_MPa:.4f} MPa, n = {r.n}, m = {r.m}, {r.seconds:.2f} s")
+        if r.convergence is not None:
+            s = r.convergence.summary()
+            print(f"        {s['starts']} starts, best {s['best_start']}: {s['adam_iterations']} Adam + "
+                  f"{s['lbfgs_iterations']} L-BFGS iterations, gradient norm {s['final_grad_norm']:.1e}, "
+                  f"{s['starts_within_1pct_of_best_loss']} starts within 1 % of the best loss")
+    if len(out) == 2:
+        print(f"  grid - gd: R^2 {out['grid'].r2 - out['gd'].r2:+.2e}")
+    return 0
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    try:
+        a = _parser().parse_args(argv)
+        if a.command == "tensor":
+            return _tensor(a)
+        if a.command in ("fit", "intact-fit"):
+            return _fit(a, a.command == "intact-fit")
+        if a.command == "demo":
+            if not (0 <= a.noise < 1):
+                raise ValueError(f"--noise {a.noise:g} must be in [0, 1)")
+            from criteria import demo
+
+            demo.run(a.out, noise=a.noise, seed=a.seed)
+            return 0
+    except SystemExit as e:  # --help
+        return int(e.code or 0)
+    except (_UsageError, ValueError, OSError) as e:
+        msg = " ".join(str(e).split())
+        print(f"criteria: error: {msg}", file=sys.stderr)
+        return 2
+    return 2

@@ -1,0 +1,100 @@
+"""The built-in demo: a synthetic strength database for the paper's 12 joint systems, fitted.
+
+Everything here is made from known criteria plus noise (see ``criteria.synthetic``); nothing
+is a simulation or a lab result.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+
+import numpy as np
+
+from criteria import data as cdata
+from criteria import directional, fit, intact, plots, rockmass, synthetic
+from criteria.fracture_tensor import fracture_tensor
+from criteria.joints import parse_system
+
+__all__ = ["run"]
+
+
+def run(out_dir: str = "results/criteria_demo", noise: float = 0.02, seed: int = 0, grid_points: int = 1_000_000,
+        log=print) -> dict:
+    """Make the synthetic database, fit Eqs. 13 and 14 by gradient descent and grid search, write the
+    CSV files, summary.json and plots into out_dir, and return the summary."""
+    t0 = time.perf_counter()
+    os.makedirs(out_dir, exist_ok=True)
+    sc = synthetic.PAPER_SIGMA_C
+    # 1. Intact tests (truth: Modified Lade with the paper's c = 2.0 MPa, phi = 22 deg), fitted.
+    intact_db = synthetic.intact_database(noise=noise, seed=seed)
+    lade = fit.fit_gd(intact.CRITERIA["lade"], intact_db)
+    S0, phi = (float(x) for x in lade.theta)
+
+    # 2. Jointed blocks: Eq. 13 with the paper's lambda, p, q and the fitted intact criterion as sigma_I.
+    db = synthetic.jointed_database(noise=noise, seed=seed + 1,
+                                    intact_fn=lambda s2, s3: intact.modified_lade(s2, s3, S0, phi))
+    cdata.save(intact_db, os.path.join(out_dir, "intact_synthetic.csv"))
+    cdata.save(db, os.path.join(out_dir, "jointed_synthetic.csv"))
+
+    # 3. Fit Eqs. 13 and 14 both ways; confirm gradient descent by a local grid.
+    results = {}
+    for name in ("eq13", "eq14"):
+        c = rockmass.CRITERIA[name]
+        gd = fit.fit_gd(c, db, seed=seed)
+        grid = fit.fit_grid(c, db, points=grid_points, refine=1)
+        conf = fit.confirm_by_grid(gd, db, points=20)
+        results[name] = {"gd": gd, "grid": grid, "confirm": conf}
+        plots.save(plots.predicted_vs_observed(gd, db), os.path.join(out_dir, f"predicted_vs_measured_{name}.png"))
+        plots.save(plots.r2_slices(grid), os.path.join(out_dir, f"r2_grid_{name}.png"))
+    plots.save(plots.strength_vs_sigma2(db, results["eq13"]["gd"]), os.path.join(out_dir, "strength_vs_sigma2_eq13.png"))
+    plots.save(plots.strength_vs_sigma2(intact_db, lade, ncols=1), os.path.join(out_dir, "intact_lade.png"))
+
+    # 4. Directional strength of one system at sigma_2 = 0.4 sigma_c, sigma_3 = 0.2 sigma_c.
+    label = "030/45+075/45"
+    F = fracture_tensor(parse_system(label, 0.042, 3), np.zeros(3), np.full(3, 0.16))
+    s2, s3 = 0.4 * sc, 0.2 * sc
+    sI = float(intact.modified_lade(s2, s3, S0, phi))
+    theta13 = results["eq13"]["gd"].theta
+    trend, plunge, smap = directional.strength_map(F, rockmass.CRITERIA["eq13"], theta13, s2, s3, sc, sI)
+    weak = directional.weakest_direction(F, rockmass.CRITERIA["eq13"], theta13, s2, s3, sc, sI)
+    plots.save(plots.stereonet(trend, plunge, smap, weak, title=f"{label}: Eq. 13, $\\sigma_2$ = {s2/1e6:.2f}, "
+                               f"$\\sigma_3$ = {s3/1e6:.2f} MPa"), os.path.join(out_dir, "directional_strength.png"))
+
+    summary = {
+        "note": "SYNTHETIC DATA: strengths made from Eq. 13 (lambda=0.675, p=3.16, q=0.6) and Modified Lade "
+                f"(c=2.0 MPa, phi=22 deg) plus {100 * noise:g} % Gaussian noise; not simulation or lab results.",
+        "n_jointed": db.n, "n_intact": intact_db.n, "sigma_c_MPa": sc / 1e6,
+        "intact": lade.to_json(),
+        "fits": {k: {"gd": v["gd"].to_json(), "grid": v["grid"].to_json(),
+                     "confirm_grid": v["confirm"].to_json(), "difference_grid_minus_gd": fit.compare(v["gd"], v["grid"])}
+                 for k, v in results.items()},
+        "truth": {"eq13": dict(zip(("lambda", "p", "q"), synthetic.PAPER_EQ13)), "lade": {"S0_MPa": 2.0, "phi_deg": 22.0}},
+        "directional": {"system": label, "sigma2_MPa": s2 / 1e6, "sigma3_MPa": s3 / 1e6, "sigma_I_MPa": sI / 1e6,
+                        "lab_frame_strength_MPa": float(directional.strength(F, rockmass.CRITERIA["eq13"], theta13, s2,
+                                                        s3, sc, sI, 0.0, math.pi / 2, math.pi / 2)) / 1e6,
+                        "weakest_MPa": weak.sigma_J / 1e6, "weakest_trend_deg": math.degrees(weak.trend),
+                        "weakest_plunge_deg": math.degrees(weak.plunge)},
+        "seconds": time.perf_counter() - t0,
+    }
+    with open(os.path.join(out_dir, "summary.json"), "w") as fh:
+        json.dump(summary, fh, indent=2, default=lambda x: None if isinstance(x, float) and not math.isfinite(x) else x)
+
+    log("criteria demo -- SYNTHETIC DATA (made from known criteria plus noise; not simulation or lab results)")
+    log(f"  intact: {intact_db.n} tests, Modified Lade fitted by gradient descent: "
+        f"c = {lade.params['S0_MPa']:.3f} MPa, phi = {lade.params['phi_deg']:.2f} deg (truth 2.0, 22), R^2 = {lade.r2:.4f}")
+    log(f"  jointed: {db.n} tests on the paper's 12 joint systems (160 mm cubes, 3 joints 42 mm apart per set)")
+    for name, v in results.items():
+        for method in ("gd", "grid"):
+            r = v[method]
+            ps = ", ".join(f"{k} = {x:.4g} +/- {s:.2g}" for (k, x), s in zip(r.params.items(), r.stderr_params.values()))
+            log(f"  {name} {method:4s}: {ps}; R^2 = {r.r2:.5f}, RMSE = {r.rmse_MPa:.3f} MPa, {r.seconds:.2f} s")
+        log(f"  {name} grid - gd: R^2 {fit.compare(v['gd'], v['grid'])['r2']:+.2e}")
+    log(f"  truth (Eq. 13): lambda = 0.675, p = 3.16, q = 0.6")
+    d = summary["directional"]
+    log(f"  {label} at sigma_2 = {d['sigma2_MPa']:.2f}, sigma_3 = {d['sigma3_MPa']:.2f} MPa: lab-frame strength "
+        f"{d['lab_frame_strength_MPa']:.2f} MPa, weakest {d['weakest_MPa']:.2f} MPa with sigma_1 at trend "
+        f"{d['weakest_trend_deg']:.0f} deg, plunge {d['weakest_plunge_deg']:.0f} deg")
+    log(f"  wrote {out_dir}/ (CSV, summary.json, plots) in {summary['seconds']:.1f} s")
+    return summary
