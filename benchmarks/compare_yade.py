@@ -199,6 +199,8 @@ def run_jaxdem(help_text: str, packing: Path, n: int, scene: dict, timeout: floa
         tail = (p.stderr.strip().splitlines() or ["no output"])[-1]
         raise RuntimeError(f"jaxdem bench failed (exit {p.returncode}): {tail}")
     res["command"] = " ".join(cmd)
+    if res.get("steps") != scene["steps"]:  # jaxdem bench rounds to whole recording intervals
+        missing.append(f"steps ({res.get('steps')} timed, not {scene['steps']})")
     res["flags_not_supported"] = missing  # the scene differs from YADE's where this is not empty
     return res
 
