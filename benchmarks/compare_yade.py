@@ -192,7 +192,7 @@ def run_jaxdem(help_text: str, packing: Path, n: int, scene: dict, timeout: floa
         if flag in help_text:
             cmd += [flag, value]
         elif not (flag == "--warmup" and scene["warmup"] == scene["steps"]):  # its warm-up is a run as long
-            missing.append(flag)
+            missing.append(f"no {flag} flag")
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=HERE.parent)
     res = _last_json(p.stdout)
     if p.returncode != 0 or res is None:
@@ -306,7 +306,7 @@ def main(argv=None) -> int:
                     return 1
             med = statistics.median(r["particle_steps_per_s"] for r in runs)
             case["jaxdem"] = {"median_particle_steps_per_s": med, "runs": runs}
-            note = (f" [scene differs: no {' '.join(runs[0]['flags_not_supported'])}]"
+            note = (f" [scene differs: {'; '.join(runs[0]['flags_not_supported'])}]"
                     if runs[0]["flags_not_supported"] else "")
             each = ", ".join(f"{r['particle_steps_per_s']:.4g}" for r in runs)
             print(f"  jaxdem float64: {med:.4g} particle-steps/s (median of {a.repeats}: {each}; "
