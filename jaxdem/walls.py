@@ -32,6 +32,8 @@ class Walls:
     target_stress: (6,) Pa
     gain:          ()         servo gain, below 1 (SPEC 6.4)
     max_speed:     ()  m/s    servo velocity cap
+    integral_gain: ()         servo integral gain kappa (0 = PFC's proportional servo)
+    servo_integral:(6,) m/s   accumulated integral part of the outward servo speed
     force:         (6,) N     normal force of the last step (compression positive)
     stiffness:     (6,) N/m   summed normal stiffness of the wall's contacts, last step
     overflow:      () bool    sticky: a wall touched more spheres than ``capacity``
@@ -46,13 +48,16 @@ class Walls:
     target_stress: jnp.ndarray
     gain: jnp.ndarray
     max_speed: jnp.ndarray
+    integral_gain: jnp.ndarray
+    servo_integral: jnp.ndarray
     force: jnp.ndarray
     stiffness: jnp.ndarray
     overflow: jnp.ndarray
     capacity: int = static_field(default=64)
 
 
-def box_walls(lo, hi, dtype=jnp.float64, gain: float = 0.5, max_speed: float = 1.0, capacity: int = 64) -> Walls:
+def box_walls(lo, hi, dtype=jnp.float64, gain: float = 0.5, max_speed: float = 1.0, capacity: int = 64,
+              integral_gain: float = 0.02) -> Walls:
     """Six fixed, active walls on the box [lo, hi] (each (3,) m), each able to touch
     ``capacity`` spheres before the overflow flag grows it."""
     lo = np.asarray(lo, float)
@@ -61,11 +66,14 @@ def box_walls(lo, hi, dtype=jnp.float64, gain: float = 0.5, max_speed: float = 1
         raise ValueError(f"box walls need lo < hi on every axis, got lo={lo}, hi={hi}")
     if not 0 < gain < 1:
         raise ValueError(f"servo gain must be in (0, 1), got {gain}")
+    if not 0 <= integral_gain < 1:
+        raise ValueError(f"servo integral gain must be in [0, 1), got {integral_gain}")
     pos = jnp.asarray(np.stack([lo, hi], axis=1).reshape(6), dtype)
     z = jnp.zeros(6, dtype)
     return Walls(
         position=pos, initial=pos, velocity=z, active=jnp.ones(6, bool), servo=jnp.zeros(6, bool),
         target_stress=z, gain=jnp.asarray(gain, dtype), max_speed=jnp.asarray(max_speed, dtype),
+        integral_gain=jnp.asarray(integral_gain, dtype), servo_integral=z,
         force=z, stiffness=z, overflow=jnp.zeros((), bool), capacity=int(capacity),
     )
 
@@ -167,16 +175,23 @@ def advance(w: Walls, normal_force: jnp.ndarray, stiffness: jnp.ndarray, dt) -> 
     normal_force (6,) N (compression positive), stiffness (6,) N/m.
     Servo (SPEC 6.4): outward speed G (sigma - sigma_target), G = gain A / (k_wall dt),
     so one step corrects the stress error by the fraction ``gain``; capped at max_speed.
+    A proportional servo lags a target by a constant error while the sample dilates at a
+    steady rate (ramp input); an integral term, ``integral_gain`` x the proportional speed
+    accumulated each step, removes that lag. For an exact wall stiffness the loop
+    e' = (1 - g) e - J, J' = J + kappa g e is stable for 0 < kappa < 1; we use small kappa.
     """
     area = face_areas(w)
     sigma = normal_force / area
     k = jnp.maximum(stiffness, 1e-12)
-    speed_out = w.gain * area / (k * dt) * (sigma - w.target_stress)
-    speed_out = jnp.clip(speed_out, -w.max_speed, w.max_speed)
+    on = w.servo & w.active
+    proportional = jnp.clip(w.gain * area / (k * dt) * (sigma - w.target_stress), -w.max_speed, w.max_speed)
+    integral = jnp.where(on, jnp.clip(w.servo_integral + w.integral_gain * proportional, -w.max_speed, w.max_speed), 0.0)
+    speed_out = jnp.clip(proportional + integral, -w.max_speed, w.max_speed)
     # Outward is -axis for the low wall and +axis for the high wall.
     servo_velocity = -jnp.asarray(INWARD, w.position.dtype) * speed_out
     velocity = jnp.where(w.servo & w.active, servo_velocity, w.velocity)
-    return w.replace(position=w.position + velocity * dt, velocity=velocity, force=normal_force, stiffness=stiffness)
+    return w.replace(position=w.position + velocity * dt, velocity=velocity, force=normal_force, stiffness=stiffness,
+                     servo_integral=integral)
 
 
 def with_capacity(w: Walls, capacity: int) -> Walls:
