@@ -287,3 +287,140 @@ def test_density_scaling_reports_factor_and_makes_larger_dt_stable():
     e = total_energy(h)
     bound = (max_frequency(scaled, m3) * dt) ** 2 / 4
     assert (e.max() - e.min()) / e.mean() < bound
+
+
+# ---------------------------------------------------------------- walls
+
+
+BOX_TARGET = np.array([1e6, 1e6, 2e6, 2e6, 0.5e6, 0.5e6])  # Pa, x-, x+, y-, y+, z-, z+
+
+
+def box(wall_capacity: int):
+    """BOX: 64 spheres (radii jittered by 0.3 %) on a touching 4x4x4 lattice, the six
+    walls 1 um inside the outer surfaces, all servo-controlled to BOX_TARGET."""
+    pos, rad = _lattice(4, 2 * R, 0.003, 0)
+    lo, hi = np.full(3, -R + 1e-6), np.full(3, 7 * R - 1e-6)
+    w = walls_mod.box_walls(lo, hi, max_speed=2e-2).replace(
+        servo=jnp.ones(6, bool), target_stress=jnp.asarray(BOX_TARGET))
+    s = init_state(make_particles(pos, rad), w)
+    return s.replace(walls=walls_mod.with_capacity(s.walls, wall_capacity))
+
+
+@pytest.fixture(scope="module")
+def servo_run():
+    s = box(24)
+    mdl = MicroParams(damping=0.7).model(1e-7)
+    mdl = mdl.replace(dt=jnp.asarray(0.5 * critical_timestep(s, mdl)))
+    return s, mdl, *run(s, mdl, 3200, record_every=REC, chunk_records=CHUNK)
+
+
+def test_servo_walls_hold_target_stress(servo_run):
+    """Each wall reaches its own target within 1 % and holds it over the last 500 steps;
+    the recorded stress equals an independent recomputation from the final positions
+    (sum of pi r E_c overlap over the touching spheres / current face area; frictionless
+    walls, so the normal force is the whole reaction)."""
+    _, mdl, out, h = servo_run
+    sig = h["wall_stress"]
+    assert np.abs(sig[-50:] / BOX_TARGET - 1).max() < 0.01, sig[-1]
+    pos, r = np.asarray(out.particles.pos), np.asarray(out.particles.radius)
+    wp = np.asarray(out.walls.position)
+    edge = wp[1::2] - wp[0::2]
+    e_c = float(mdl.wall_contact.E_c)
+    for w in range(6):
+        ax, inward = w // 2, 1.0 if w % 2 == 0 else -1.0
+        overlap = r - inward * (pos[:, ax] - wp[w])
+        force = np.sum(np.where(overlap > 0, np.pi * r * e_c * overlap, 0.0))
+        assert abs(force / np.prod(np.delete(edge, ax)) / BOX_TARGET[w] - 1) < 0.01
+    assert np.all(walls_mod.strains(out.walls) != 0)  # the walls moved
+
+
+def test_wall_overflow_grows_and_matches_large_capacity(servo_run):
+    """16 spheres touch each face; a capacity of 12 overflows in the first chunk, run
+    doubles it and redoes the chunk: the result equals the run that never overflowed."""
+    _, mdl, ref, _ = servo_run
+    s = box(12)
+    out, h = run(s, mdl, 3200, record_every=REC, chunk_records=CHUNK)
+    assert out.walls.capacity == 24 and not bool(out.walls.overflow)
+    np.testing.assert_allclose(np.asarray(out.particles.pos), np.asarray(ref.particles.pos), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(np.asarray(out.walls.position), np.asarray(ref.walls.position), rtol=0, atol=1e-15)
+
+
+# ---------------------------------------------------------------- neighbour list inside runs
+
+
+GAS_LO, GAS_HI = np.full(3, -R), np.full(3, 7 * R)
+GAS_STEPS = 4000
+
+
+def gas(pair_capacity: int, skin_fraction: float = 0.2, candidate_capacity: int = 48):
+    """GAS: 64 spheres (radii 0.7 R +- 10 %) on a 2R lattice with random velocities
+    (3 m/s) and spins, in a fixed box; frictional contacts and walls, no damping."""
+    pos, _ = _lattice(4, 2 * R, 0.0, 0)
+    rng = np.random.default_rng(0)
+    rad = 0.7 * R * (1 + 0.1 * rng.uniform(-1, 1, len(pos)))
+    p = make_particles(pos, rad)
+    p = p.replace(vel=jnp.asarray(rng.normal(0, 3.0, pos.shape)), omega=jnp.asarray(rng.normal(0, 3.0 / R, pos.shape)))
+    s = init_state(p, walls_mod.box_walls(GAS_LO, GAS_HI))
+    s = s.replace(walls=walls_mod.with_capacity(s.walls, 24))
+    return _with_lists(s, GAS_LO, GAS_HI, skin_fraction * rad.min(), pair_capacity, candidate_capacity)
+
+
+def gas_model(friction=0.6):
+    # 0.3 x the critical step of a 12-contact sphere of the smallest radius.
+    dt = 0.3 * 0.63 * R * np.sqrt(2 * 2000 / (9 * 1.25e9))
+    return MicroParams(damping=0.0, friction=friction, wall_friction=0.3).model(dt)
+
+
+@pytest.fixture(scope="module")
+def gas_runs():
+    """A run with a 12-slot list (up to ~35 pairs form later: it overflows mid-run and
+    grows) and the reference run allocated at the grown capacity, which never overflows;
+    the reference checks its list against brute force after every chunk."""
+    mdl = gas_model()
+    tiny, _ = run(gas(12), mdl, GAS_STEPS, record_every=REC, chunk_records=CHUNK)
+    cap = tiny.nlist.capacity
+    checks = []
+
+    def check(st, _h):
+        nl, p = st.nlist, st.particles
+        v = np.asarray(nl.valid)
+        got = set(zip(np.asarray(nl.i)[v].tolist(), np.asarray(nl.j)[v].tolist()))
+        ref = neighbours.brute_force_pairs(nl.ref_pos, nl.ref_radius, float(nl.skin))
+        touching = neighbours.brute_force_pairs(p.pos, p.radius, 0.0)
+        checks.append(dict(exact=got == ref, covers=touching <= got, ref_pos=np.asarray(nl.ref_pos),
+                           touching=len(touching), overflow=bool(nl.overflow)))
+
+    ref, _ = run(gas(cap), mdl, GAS_STEPS, record_every=REC, chunk_records=CHUNK, callback=check)
+    return mdl, tiny, ref, checks
+
+
+def test_neighbour_overflow_mid_run_grows_and_redoes_chunk(gas_runs):
+    _, tiny, ref, checks = gas_runs
+    assert tiny.nlist.capacity > 12 and not bool(tiny.nlist.overflow)
+    assert not any(c["overflow"] for c in checks)
+    np.testing.assert_allclose(np.asarray(tiny.particles.pos), np.asarray(ref.particles.pos), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(np.asarray(tiny.particles.omega), np.asarray(ref.particles.omega), rtol=1e-12, atol=0)
+
+
+def test_contact_list_equals_brute_force_after_rebuilds(gas_runs):
+    """After every 400-step chunk: the list is exactly brute force at its reference
+    positions, and holds every pair touching now; the list was rebuilt in every chunk."""
+    _, _, _, checks = gas_runs
+    assert len(checks) == GAS_STEPS // (REC * CHUNK)
+    assert all(c["exact"] and c["covers"] for c in checks)
+    moved = [not np.array_equal(a["ref_pos"], b["ref_pos"]) for a, b in zip(checks, checks[1:])]
+    assert all(moved)  # a rebuild in every chunk
+    assert sum(c["touching"] > 0 for c in checks) >= 5  # collisions in progress at the checks
+
+
+def test_shear_history_survives_rebuilds(gas_runs):
+    """Another skin rebuilds the list at other steps, so contacts are remapped at other
+    moments: the run is the same to round-off. Friction matters (frictionless contacts
+    move the spheres by ~1 mm), so lost shear history would show."""
+    mdl, _, ref, _ = gas_runs
+    cap = ref.nlist.capacity
+    other, _ = run(gas(cap, skin_fraction=0.35), mdl, GAS_STEPS, record_every=REC, chunk_records=CHUNK)
+    assert not np.array_equal(np.asarray(other.nlist.ref_pos), np.asarray(ref.nlist.ref_pos))
+    np.testing.assert_allclose(np.asarray(other.particles.pos), np.asarray(ref.particles.pos), rtol=0, atol=1e-15)
+    slick, _ = run(gas(cap), gas_model(friction=0.0), GAS_STEPS, record_every=REC, chunk_records=CHUNK)
+    assert np.abs(np.asarray(slick.particles.pos) - np.asarray(ref.particles.pos)).max() > 1e-5
