@@ -194,7 +194,11 @@ def _rotation(axis, angle):
 def test_rotating_the_system_rotates_its_forces_and_moments():
     """Build shear and bond history over 20 steps, rotate everything (positions about
     the cluster centre, velocities, spins, stored shear forces and bond moments), take
-    one step of both: forces and moments of the rotated system are R times the originals."""
+    one step of both: forces and moments of the rotated system are R times the originals.
+
+    Round-off: rotating a 4 mm position moves it by ~1e-18 m, 5e-13 of the 2 um
+    overlaps that carry the forces (measured 6e-13 on forces, 1e-12 on moments);
+    tolerance 1e-10 of the largest force or moment."""
     s = cluster(gap=-1e-3, strength=1e12, vel=0.05, seed=3)
     mdl = model(1e-7, friction=0.3)
     mdl = mdl.replace(dt=jnp.asarray(0.3 * critical_timestep(s, mdl)))
@@ -214,8 +218,8 @@ def test_rotating_the_system_rotates_its_forces_and_moments():
     f, m = net_force_moment(s, mdl)
     fr, mr = net_force_moment(sr, mdl)
     assert np.abs(f).max() > 0.1 and np.abs(m).max() > 0
-    assert np.abs(fr - f @ rot.T).max() < 1e-9 * np.abs(f).max(), np.abs(fr - f @ rot.T).max()
-    assert np.abs(mr - m @ rot.T).max() < 1e-9 * np.abs(m).max(), np.abs(mr - m @ rot.T).max()
+    assert np.abs(fr - f @ rot.T).max() < 1e-10 * np.abs(f).max(), np.abs(fr - f @ rot.T).max()
+    assert np.abs(mr - m @ rot.T).max() < 1e-10 * np.abs(m).max(), np.abs(mr - m @ rot.T).max()
 
 
 # ---------------------------------------------------------------- precision
@@ -224,10 +228,11 @@ def test_rotating_the_system_rotates_its_forces_and_moments():
 def test_float32_run_agrees_with_float64():
     """The same undamped elastic run in float32 and float64.
 
-    float32 rounds positions (~4 mm) to ~2.4e-10 m, about 1e-3 of the vibration
-    amplitude (v / w ~ 1e-7 m at v = 0.1 m/s), and increments dt * v to 6e-8
-    relative; over 400 steps (a few tens of periods) the displacements agree to 2 %
-    of their largest value and the energy to 1 %.
+    float32 rounds a position (~4 mm) to within 2.3e-10 m, 1e-4 of the largest
+    displacement here (3e-6 m), once per step; as a random walk over 400 steps that is
+    ~2e-3 (measured 1.5e-3), hence a 1e-2 tolerance on displacements. The energy,
+    from forces proportional to the (well-resolved) increments, agrees to 1e-5
+    (measured 3.5e-7).
     """
     s64 = cluster(gap=1e-3, vel=0.1)
     m64 = model(1e-7)
@@ -241,9 +246,9 @@ def test_float32_run_agrees_with_float64():
     x0 = np.asarray(s64.particles.pos)
     d64 = np.asarray(o64.particles.pos) - x0
     d32 = np.asarray(o32.particles.pos, np.float64) - x0
-    assert np.abs(d32 - d64).max() < 0.02 * np.abs(d64).max(), (np.abs(d32 - d64).max(), np.abs(d64).max())
+    assert np.abs(d32 - d64).max() < 1e-2 * np.abs(d64).max(), (np.abs(d32 - d64).max(), np.abs(d64).max())
     e64, e32 = total_energy(h64), total_energy(h32)
-    assert np.abs(e32 - e64).max() < 0.01 * e64.mean()
+    assert np.abs(e32 - e64).max() < 1e-5 * e64.mean()
 
 
 # ---------------------------------------------------------------- timestep
