@@ -429,3 +429,44 @@ def test_shear_history_survives_rebuilds(gas_runs):
     np.testing.assert_allclose(np.asarray(other.particles.pos), np.asarray(ref.particles.pos), rtol=0, atol=1e-15)
     slick, _ = run(gas(cap), gas_model(friction=0.0), GAS_STEPS, record_every=REC, chunk_records=CHUNK)
     assert np.abs(np.asarray(slick.particles.pos) - np.asarray(ref.particles.pos)).max() > 1e-5
+
+
+# ---------------------------------------------------------------- a genesis sample
+
+
+SAMPLE = __import__("pathlib").Path(__file__).parent / "data" / "cube_N300_seed0.h5"
+
+
+@pytest.mark.skipif(not SAMPLE.is_file(), reason="tests/data/cube_N300_seed0.h5 not present")
+def test_genesis_sample_free_body_conserves_momentum_and_keeps_exact_list():
+    """The 300-sphere bonded cube (polydisperse, real contacts and bonds), walls
+    released, random velocities, no damping, the paper's bond strengths: momenta stay
+    constant to round-off and the list is brute force at the end."""
+    from jaxdem.genesis import to_state
+    from jaxdem.io import load_sample
+
+    params = MicroParams(damping=0.0)
+    s = to_state(load_sample(SAMPLE), params)
+    rng = np.random.default_rng(5)
+    p = s.particles
+    r_min = float(jnp.min(p.radius))
+    p = p.replace(vel=jnp.asarray(rng.normal(0, 0.05, p.pos.shape)),
+                  omega=jnp.asarray(rng.normal(0, 0.05 / r_min, p.pos.shape)))
+    s = s.replace(particles=p, walls=s.walls.replace(active=jnp.zeros(6, bool)))
+    mdl = params.model(1.0)
+    mdl = mdl.replace(dt=jnp.asarray(0.5 * critical_timestep(s, mdl)))
+    p0, l0 = momenta(s)
+    out, h = run(s, mdl, 400, record_every=REC, chunk_records=CHUNK)
+    p1, l1 = momenta(out)
+    pp = out.particles
+    m = np.asarray(pp.mass)[:, None]
+    assert np.max(np.abs(p1 - p0)) < 1e-12 * float((m * np.abs(np.asarray(pp.vel))).sum())
+    # Angular momentum about the origin (conserved about any fixed point).
+    l_scale = float((m * np.linalg.norm(np.cross(np.asarray(pp.pos), np.asarray(pp.vel)), axis=1)[:, None]).sum())
+    assert np.max(np.abs(l1 - l0)) < 1e-12 * l_scale
+    assert h["bond_energy"].max() > 0 and h["contact_energy"].max() > 0
+    nl = out.nlist
+    v = np.asarray(nl.valid)
+    got = set(zip(np.asarray(nl.i)[v].tolist(), np.asarray(nl.j)[v].tolist()))
+    assert got == neighbours.brute_force_pairs(nl.ref_pos, nl.ref_radius, float(nl.skin))
+    assert neighbours.brute_force_pairs(pp.pos, pp.radius, 0.0) <= got
