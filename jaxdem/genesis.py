@@ -3,7 +3,8 @@
 1. Radii uniform in [R_min, ratio R_min]; centres uniform at random in the box at about
    a quarter of the final radii (loose, few overlaps).
 2. Radius expansion in increments inside fixed frictionless walls up to a packing of
-   porosity ``porosity_target``; relax after each increment.
+   porosity ``porosity_target`` (overlapping: jammed uniformly in space); relax after
+   each increment, velocities zeroed.
 3. Servo all six walls to a small isotropic stress (1 % of the UCS by default) and
    remove floaters (fewer than 3 contacts) by enlarging them slightly, relaxing again.
 4. Parallel bonds on every pair with a gap below ``bond_gap`` (m); bond strengths are
@@ -147,7 +148,10 @@ def _with_radius(state: SimState, radius, density: float, mass_radius=None) -> S
     r = jnp.asarray(radius, p.radius.dtype)
     rm = r if mass_radius is None else jnp.asarray(mass_radius, r.dtype)
     mass = density * 4.0 / 3.0 * jnp.pi * rm**3
-    return state.replace(particles=p.replace(radius=r, mass=mass, inertia=0.4 * mass * rm**2))
+    # Velocities are zeroed: particles out of contact feel no local damping and would
+    # otherwise keep flying, and their collisions read as a spurious (kinetic) stress.
+    z = jnp.zeros_like(p.vel)
+    return state.replace(particles=p.replace(radius=r, mass=mass, inertia=0.4 * mass * rm**2, vel=z, omega=z))
 
 
 def generate(
@@ -157,12 +161,12 @@ def generate(
     size_ratio: float = 1.66,
     seed: int = 0,
     params: MicroParams = MicroParams(),
-    porosity_target: float = 0.42,
+    porosity_target: float = 0.37,
     iso_stress: float = 0.056e6,
     bond_gap: float | None = None,
     growth_increments: int = 12,
     relax_steps: int = 400,
-    servo_max_steps: int = 8000,
+    servo_max_steps: int = 20000,
     floater_rounds: int = 4,
     dtype=jnp.float64,
     verbose: bool = False,
@@ -197,19 +201,27 @@ def generate(
     state = init_state(p, walls, skin=skin)
     state = state.replace(nlist=nl, contacts=linear_contact.init_history(nl.i.shape[0], dtype))
     total = 0
+
+    def relax(st, f):
+        st = _with_radius(st, r_final * f, params.density, mass_radius=r_final)
+        st, h = run(st, model, relax_steps, record_every=relax_steps // 4, chunk_records=4)
+        return st, float(np.mean(h["wall_stress"][-1]))
+
+    # Radius expansion in equal increments up to the radii of ``porosity_target`` (PFC's
+    # recipe: dense and overlapping, jammed uniformly in space), relaxing after each.
     for k in range(1, growth_increments + 1):
-        f = start + (1 - start) * k / growth_increments
-        state = _with_radius(state, r_final * f, params.density, mass_radius=r_final)
-        state, _ = run(state, model, relax_steps, record_every=relax_steps // 4, chunk_records=4)
+        state, _ = relax(state, start + (1 - start) * k / growth_increments)
         total += relax_steps
     # Isotropic servo stage to iso_stress.
     dt_crit = critical_timestep(state, model)
     if dt > 0.9 * dt_crit:
         dt = 0.5 * dt_crit
         model = model.replace(dt=jnp.asarray(dt, dtype))
-    # Walls may move 0.05 % of the smallest radius per step (faster gives looser packings).
+    # Walls may move 1.5e-5 x the smallest radius per step: the packing must follow the
+    # walls quasi-statically as its locked-in stress is released, or it unjams (measured:
+    # 1e-4 gave coordination 3.3 and 23 % floaters at N = 1000).
     w = state.walls.replace(servo=jnp.ones(6, bool), target_stress=jnp.full(6, iso_stress, dtype),
-                            max_speed=jnp.asarray(5e-4 * float(np.min(r_final)) / dt, dtype))
+                            max_speed=jnp.asarray(1.5e-5 * float(np.min(r_final)) / dt, dtype))
     state = state.replace(walls=w)
 
     def settled(s, h):

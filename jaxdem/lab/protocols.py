@@ -153,11 +153,14 @@ class _ResultFile:
 
 def disc_sample(sample: Sample, diameter: float | None = None, thickness: float | None = None) -> tuple[Sample, float, float]:
     """Carve a Brazilian disc (axis along y) out of a cube sample; returns (disc, D, t) in m.
-    Defaults: D = the cube's x edge, t = D / 2, centred."""
+
+    Defaults: D = the cube's x edge and t = its y edge (t/D = 1, so a coarse sample keeps
+    ~78 % of its particles; ISRM suggests t/D ~ 0.5, reachable with ``thickness``). The
+    platens (z walls) are placed touching the top and bottom particles."""
     lo, hi = np.asarray(sample.box_lo), np.asarray(sample.box_hi)
     c = 0.5 * (lo + hi)
     d = float(hi[0] - lo[0]) if diameter is None else float(diameter)
-    t = d / 2 if thickness is None else float(thickness)
+    t = float(hi[1] - lo[1]) if thickness is None else float(thickness)
     if not (d > 0 and t > 0) or t > hi[1] - lo[1]:
         raise ValueError(f"disc D = {d} m, t = {t} m does not fit the sample")
     x = sample.pos - c
@@ -166,7 +169,11 @@ def disc_sample(sample: Sample, diameter: float | None = None, thickness: float 
     new_index = -np.ones(sample.n_particles, np.int64)
     new_index[keep] = np.arange(int(keep.sum()))
     b = keep[sample.bond_i] & keep[sample.bond_j]
-    disc = Sample(pos=sample.pos[keep], radius=r[keep], box_lo=c - [d / 2, t / 2, d / 2], box_hi=c + [d / 2, t / 2, d / 2],
+    z_lo = float(np.min(sample.pos[keep, 2] - r[keep]))
+    z_hi = float(np.max(sample.pos[keep, 2] + r[keep]))
+    box_lo = np.array([c[0] - d / 2, c[1] - t / 2, z_lo])
+    box_hi = np.array([c[0] + d / 2, c[1] + t / 2, z_hi])
+    disc = Sample(pos=sample.pos[keep], radius=r[keep], box_lo=box_lo, box_hi=box_hi,
                   bond_i=new_index[sample.bond_i[b]].astype(np.int32), bond_j=new_index[sample.bond_j[b]].astype(np.int32),
                   bond_score=sample.bond_score[b], seed=sample.seed, report={**sample.report, "disc": [d, t]})
     return disc, d, t

@@ -46,7 +46,9 @@ class Equilibrium:
 @dataclass(frozen=True)
 class PostPeak:
     """Stop once the stress on ``axes`` (mean) has dropped below ``drop_to`` x its peak
-    after the peak, or the axial strain exceeds ``strain_limit``."""
+    after the peak, or the axial strain exceeds ``strain_limit``. A peak counts only once
+    bonds have broken since loading began (a bonded rock fails by cracking; this ignores
+    seating transients of the first contacts)."""
 
     axes: tuple[int, ...] = (2,)
     drop_to: float = 0.8
@@ -106,17 +108,28 @@ class Progress:
         self.enabled = bool(enabled)
         self.t0 = time.perf_counter()
         self.total = total_hint
+        self.tty = sys.stderr.isatty()
+        self.last = -1e9
+        self.stage = None
 
     def update(self, stage: str, steps: int, fraction: float | None):
         if not self.enabled:
             return
-        el = time.perf_counter() - self.t0
-        rate = steps / el if el > 0 else 0.0
+        now = time.perf_counter()
+        if stage != self.stage:  # rates and estimates per stage
+            self.stage, self.t0 = stage, now - 1e-9
+        if now - self.last < (0.2 if self.tty else 10.0):  # a log file gets a line per 10 s
+            return
+        self.last = now
+        el = now - self.t0
+        rate = steps / el if el > 0.5 else float("nan")
         eta = f", ~{el * (1 - fraction) / fraction:.0f} s left" if fraction and fraction > 0.01 else ""
-        print(f"\r{stage}: {steps} steps, {rate:.0f} steps/s{eta}   ", end="", file=sys.stderr, flush=True)
+        end = "" if self.tty else "\n"
+        lead = "\r" if self.tty else ""
+        print(f"{lead}{stage}: {steps} steps, {rate:.0f} steps/s{eta}   ", end=end, file=sys.stderr, flush=True)
 
     def close(self):
-        if self.enabled:
+        if self.enabled and self.tty:
             print(file=sys.stderr)
 
 
@@ -174,7 +187,9 @@ def run_stage(
             load = float(np.mean(sig[list(e.axes)]))
             info["peak"] = max(info["peak"], load)
             strain = float(np.mean(wall_strain[list(e.axes)]))
-            past_peak = info["peak"] > e.min_peak_Pa and load < e.drop_to * info["peak"]
+            cracked = new["broken_tensile"] + new["broken_shear"] > info.setdefault(
+                "cracks0", new["broken_tensile"] + new["broken_shear"])
+            past_peak = cracked and info["peak"] > e.min_peak_Pa and load < e.drop_to * info["peak"]
             done = past_peak or strain > e.strain_limit
             frac = min(1.0, strain / e.strain_limit)
         if progress is not None:
