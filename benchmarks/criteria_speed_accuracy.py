@@ -18,7 +18,6 @@ import time
 
 import numpy as np
 
-from criteria import data as cd
 from criteria import fit, plots, rockmass, synthetic  # noqa: F401  (plots sets the Agg backend)
 import matplotlib.pyplot as plt  # noqa: E402
 
@@ -76,7 +75,6 @@ def main():
     print(f"64 random single starts (Adam 200, no polish): {100 * ok:.0f} % end within 0.1 % of the best loss")
     flat = db.take(np.asarray(db.sigma2) == 0)  # unconfined tests only: p and q unidentifiable
     fl = fit.fit_gd(c, flat, starts=8)
-    spread = fit._starts  # noqa: F841
     print(f"flat directions: {flat.n} unconfined tests, condition number {fl.condition:.3g}, "
           f"standard errors {fl.stderr_params}, params {fl.params}")
     rows["failures"] = dict(bad_single_r2=single.r2, bad_multi_r2=multi.r2, bad_full_r2=fullgd.r2,

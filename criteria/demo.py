@@ -30,11 +30,10 @@ def run(out_dir: str = "results/criteria_demo", noise: float = 0.02, seed: int =
     # 1. Intact tests (truth: Modified Lade with the paper's c = 2.0 MPa, phi = 22 deg), fitted.
     intact_db = synthetic.intact_database(noise=noise, seed=seed)
     lade = fit.fit_gd(intact.CRITERIA["lade"], intact_db)
-    S0, phi = (float(x) for x in lade.theta)
 
     # 2. Jointed blocks: Eq. 13 with the paper's lambda, p, q and the fitted intact criterion as sigma_I.
     db = synthetic.jointed_database(noise=noise, seed=seed + 1,
-                                    intact_fn=lambda s2, s3: intact.modified_lade(s2, s3, S0, phi))
+                                    intact_fn=lambda s2, s3: intact.sigma_I("lade", lade.theta, s2, s3))
     cdata.save(intact_db, os.path.join(out_dir, "intact_synthetic.csv"))
     cdata.save(db, os.path.join(out_dir, "jointed_synthetic.csv"))
 
@@ -55,7 +54,7 @@ def run(out_dir: str = "results/criteria_demo", noise: float = 0.02, seed: int =
     label = "030/45+075/45"
     F = fracture_tensor(parse_system(label, 0.042, 3), np.zeros(3), np.full(3, 0.16))
     s2, s3 = 0.4 * sc, 0.2 * sc
-    sI = float(intact.modified_lade(s2, s3, S0, phi))
+    sI = float(intact.sigma_I("lade", lade.theta, s2, s3))
     theta13 = results["eq13"]["gd"].theta
     trend, plunge, smap = directional.strength_map(F, rockmass.CRITERIA["eq13"], theta13, s2, s3, sc, sI)
     weak = directional.weakest_direction(F, rockmass.CRITERIA["eq13"], theta13, s2, s3, sc, sI)
@@ -91,7 +90,7 @@ def run(out_dir: str = "results/criteria_demo", noise: float = 0.02, seed: int =
             ps = ", ".join(f"{k} = {x:.4g} +/- {s:.2g}" for (k, x), s in zip(r.params.items(), r.stderr_params.values()))
             log(f"  {name} {method:4s}: {ps}; R^2 = {r.r2:.5f}, RMSE = {r.rmse_MPa:.3f} MPa, {r.seconds:.2f} s")
         log(f"  {name} grid - gd: R^2 {fit.compare(v['gd'], v['grid'])['r2']:+.2e}")
-    log(f"  truth (Eq. 13): lambda = 0.675, p = 3.16, q = 0.6")
+    log("  truth (Eq. 13): lambda = 0.675, p = 3.16, q = 0.6")
     d = summary["directional"]
     log(f"  {label} at sigma_2 = {d['sigma2_MPa']:.2f}, sigma_3 = {d['sigma3_MPa']:.2f} MPa: lab-frame strength "
         f"{d['lab_frame_strength_MPa']:.2f} MPa, weakest {d['weakest_MPa']:.2f} MPa with sigma_1 at trend "

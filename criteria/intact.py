@@ -33,6 +33,8 @@ __all__ = [
     "wiebols_cook",
     "mohr_coulomb_C0",
     "mogi_A",
+    "sigma_I",
+    "FUNCTIONS",
     "CRITERIA",
 ]
 
@@ -190,6 +192,18 @@ def wiebols_cook(sigma_2, sigma_3, C0, phi, biaxial=False):
     return _solve_criterion(g, sigma_2, sigma_3, (C0, phi), C0, biaxial)
 
 
+def sigma_I(name: str, theta, sigma_2, sigma_3, biaxial=False):
+    """Intact strength sigma_I (Pa) at (sigma_2, sigma_3) from a fitted intact criterion: ``name`` as in
+    ``CRITERIA`` and theta its coefficients in SI units (e.g. ``fit_gd(...).theta``). This is what
+    supplies sigma_I wherever no intact test exists."""
+    if name not in FUNCTIONS:
+        raise ValueError(f"intact criterion {name!r} is not one of {', '.join(FUNCTIONS)}")
+    theta = jnp.asarray(theta, dtype=float)
+    if theta.shape != (len(CRITERIA[name].params),):
+        raise ValueError(f"{name}: expected {len(CRITERIA[name].params)} coefficients, got shape {theta.shape}")
+    return FUNCTIONS[name](sigma_2, sigma_3, *theta, biaxial=biaxial)
+
+
 def _intact(name, fn, params, box) -> Criterion:
     def predict(theta, d):
         return fn(d.sigma2, d.sigma3, *[theta[i] for i in range(len(params))], biaxial=d.sigma1 == d.sigma2)
@@ -235,3 +249,5 @@ CRITERIA: dict[str, Criterion] = {
                             lambda d: (jnp.array([0.3 * _uniaxial_scale(d)[0], math.radians(5.0)]),
                                        jnp.array([1.5 * _uniaxial_scale(d)[1], math.radians(60.0)]))),
 }
+FUNCTIONS = {"mohr-coulomb": mohr_coulomb, "hoek-brown": hoek_brown, "drucker-prager": drucker_prager, "mogi": mogi,
+             "mogi-linear": mogi_linear, "lade": modified_lade, "wiebols-cook": wiebols_cook}

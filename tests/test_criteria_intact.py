@@ -126,3 +126,12 @@ def test_fit_recovers_its_own_parameters(name):
     r = fit.fit_gd(it.CRITERIA[name], d, starts=4, steps=600)
     np.testing.assert_allclose(r.theta, p, rtol=1e-5)
     assert r.r2 == pytest.approx(1.0, abs=1e-10)
+
+
+def test_sigma_I_from_a_fitted_criterion():
+    theta = np.array([C, PHI])
+    np.testing.assert_allclose(it.sigma_I("lade", theta, S2, S3), it.modified_lade(S2, S3, C, PHI), rtol=1e-15)
+    with pytest.raises(ValueError, match="'lade2' is not one of"):
+        it.sigma_I("lade2", theta, S2, S3)
+    with pytest.raises(ValueError, match="expected 2 coefficients"):
+        it.sigma_I("lade", [1.0, 2.0, 3.0], S2, S3)
