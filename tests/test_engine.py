@@ -470,3 +470,19 @@ def test_genesis_sample_free_body_conserves_momentum_and_keeps_exact_list():
     got = set(zip(np.asarray(nl.i)[v].tolist(), np.asarray(nl.j)[v].tolist()))
     assert got == neighbours.brute_force_pairs(nl.ref_pos, nl.ref_radius, float(nl.skin))
     assert neighbours.brute_force_pairs(pp.pos, pp.radius, 0.0) <= got
+
+
+def test_energy_conserved_frictionless_contacts_flying_apart():
+    """Contact strain energy: the cluster overlapping by 0.1 % of 2R with its bonds
+    removed and mu = 0 (elastic, no slip, no shear spring lost at separation) flies
+    apart; kinetic + contact energy stays in the leapfrog band (w_max dt)^2 / 4 of the
+    loaded configuration (after separation the energy is kinetic and exact)."""
+    s = cluster(gap=-1e-3, vel=0.0)
+    s = s.replace(bonds=s.bonds.replace(history=s.bonds.history.replace(intact=jnp.zeros(54))))
+    mdl = model(1e-7, friction=0.0)
+    mdl = mdl.replace(dt=jnp.asarray(0.2 * critical_timestep(s, mdl)))
+    out, h = run(s, mdl, 2000, record_every=REC, chunk_records=CHUNK)
+    e = total_energy(h)
+    assert h["contact_energy"][0] > 0.5 * e[0] and h["contact_energy"][-1] == 0 and np.all(h["bond_energy"] == 0)
+    bound = (max_frequency(s, mdl) * float(mdl.dt)) ** 2 / 4
+    assert (e.max() - e.min()) / e.max() < bound, ((e.max() - e.min()) / e.max(), bound)
