@@ -10,6 +10,7 @@ stops with an error that names the step and the cause.
 """
 from __future__ import annotations
 
+import math
 import time as _time
 from dataclasses import dataclass
 from typing import Callable
@@ -69,15 +70,42 @@ def _record(s: SimState, info: StepInfo, max_disp, finite) -> Record:
     )
 
 
+def _sqrt_checkpointed_scan(f, carry, n: int):
+    """``lax.scan`` of ``f: carry -> (carry, out)`` applied ``n`` times, outputs stacked.
+
+    Reverse mode keeps O(sqrt n) carries, not n: the n calls run in about sqrt(n) blocks
+    of about sqrt(n) checkpointed calls, each block itself checkpointed (one more forward
+    recomputation). Calls past n in the last block are skipped by a ``lax.cond``.
+    """
+    f = jax.checkpoint(f)
+    b = math.isqrt(n - 1) + 1 if n > 1 else 1  # ceil(sqrt(n))
+    q = -(-n // b)
+    if q == 1 or b == 1:
+        return jax.lax.scan(lambda c, _: f(c), carry, None, length=n)
+    _, out_shape = jax.eval_shape(f, carry)
+
+    def call(c, k):
+        if q * b == n:
+            return f(c)
+        skip = lambda c: (c, jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), out_shape))
+        return jax.lax.cond(k < n, f, skip, c)
+
+    block = jax.checkpoint(lambda c, ks: jax.lax.scan(call, c, ks))
+    carry, out = jax.lax.scan(block, carry, jnp.arange(q * b, dtype=jnp.int32).reshape(q, b))
+    return carry, jax.tree_util.tree_map(lambda a: a.reshape((q * b,) + a.shape[2:])[:n], out)
+
+
 def simulate(state: SimState, model: Model, n_records: int, record_every: int) -> tuple[SimState, Record]:
     """Pure run of ``n_records * record_every`` steps; returns the final state and a Record
     pytree whose leaves have leading axis ``n_records`` (state after each interval).
 
-    Differentiable end to end (checkpointed per step and per record).
+    Differentiable end to end. Reverse-mode memory: about record_every + 2 sqrt(n_records)
+    states (each step checkpointed inside a record, records checkpointed in blocks of
+    sqrt(n_records)), so tens of thousands of steps fit (see docs/differentiability.md).
     """
     step_ckpt = jax.checkpoint(step)
 
-    def interval(s, _):
+    def interval(s):
         def body(_, carry):
             s, _info, max_disp, finite = carry
             s, info = step_ckpt(s, model)
@@ -90,7 +118,7 @@ def simulate(state: SimState, model: Model, n_records: int, record_every: int) -
         s, info, max_disp, finite = jax.lax.fori_loop(0, record_every, body, carry)
         return s, _record(s, info, max_disp, finite)
 
-    return jax.lax.scan(jax.checkpoint(interval), state, None, length=n_records)
+    return _sqrt_checkpointed_scan(interval, state, n_records)
 
 
 _simulate_jit = jax.jit(simulate, static_argnums=(2, 3))
