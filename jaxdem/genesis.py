@@ -123,6 +123,24 @@ def _touching_pairs(pos, r) -> int:
     return int(i.size)
 
 
+def _enlarge_floaters(state: SimState, floaters: np.ndarray, max_growth: float) -> np.ndarray:
+    """Radii with each floater grown just enough to touch its third-nearest neighbour
+    (spheres and walls), as in PFC's floater elimination, by at most ``max_growth`` x."""
+    pos = np.asarray(state.particles.pos)
+    r = np.asarray(state.particles.radius).copy()
+    idx = np.nonzero(floaters)[0]
+    i, j = bond_pairs(pos, r, gap_tol=float(r.max()))
+    gap = np.linalg.norm(pos[j] - pos[i], axis=1) - r[i] - r[j]
+    wpos = np.asarray(state.walls.position)
+    for k in idx:
+        g = np.concatenate([gap[i == k], gap[j == k],
+                            [walls_mod.INWARD[w] * (pos[k, walls_mod.AXIS[w]] - wpos[w]) - r[k] for w in range(6)]])
+        g = np.sort(g)
+        need = max(g[2], 0.0) * 1.001 + 1e-4 * r[k] if g.size >= 3 else (max_growth - 1) * r[k]
+        r[k] = min(r[k] + need, max_growth * r[k])
+    return r
+
+
 def _contact_counts(state: SimState) -> np.ndarray:
     p = state.particles
     nl = state.nlist
@@ -167,7 +185,8 @@ def generate(
     growth_increments: int = 12,
     relax_steps: int = 400,
     servo_max_steps: int = 20000,
-    floater_rounds: int = 4,
+    floater_rounds: int = 6,
+    floater_max_growth: float = 1.25,
     dtype=jnp.float64,
     verbose: bool = False,
 ) -> Sample:
@@ -242,7 +261,7 @@ def generate(
             print(f"genesis round {rounds}: floaters {int(floaters.sum())}, stress {np.asarray(h['wall_stress'][-1])}")
         if not floaters.any() or rounds == floater_rounds - 1:
             break
-        r = np.asarray(state.particles.radius) * np.where(floaters, 1.03, 1.0)
+        r = _enlarge_floaters(state, floaters, max_growth=floater_max_growth)
         state = _with_radius(state, r, params.density)
     counts = _contact_counts(state)
     pos = np.asarray(state.particles.pos)
