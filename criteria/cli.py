@@ -109,7 +109,7 @@ def _fit(a, intact_fit: bool) -> int:
             obj["difference"] = fit.compare(out["gd"], out["grid"])
         else:
             obj = next(iter(obj.values()))
-        print(json.dumps(obj, default=lambda x: None))
+        print(json.dumps(fit.jsonable(obj), allow_nan=False))
         return 0
     print(f"{c.name} fitted to {data.n} tests from {a.data}")
     for k, r in out.items():

@@ -78,7 +78,7 @@ def run(out_dir: str = "results/criteria_demo", noise: float = 0.02, seed: int =
         "seconds": time.perf_counter() - t0,
     }
     with open(os.path.join(out_dir, "summary.json"), "w") as fh:
-        json.dump(summary, fh, indent=2, default=lambda x: None if isinstance(x, float) and not math.isfinite(x) else x)
+        json.dump(fit.jsonable(summary), fh, indent=2, allow_nan=False)
 
     log("criteria demo -- SYNTHETIC DATA (made from known criteria plus noise; not simulation or lab results)")
     log(f"  intact: {intact_db.n} tests, Modified Lade fitted by gradient descent: "

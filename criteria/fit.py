@@ -33,6 +33,7 @@ __all__ = [
     "default_grid",
     "confirm_by_grid",
     "compare",
+    "jsonable",
 ]
 
 
@@ -366,3 +367,16 @@ def compare(a: FitResult, b: FitResult) -> dict[str, Any]:
     return {"r2": b.r2 - a.r2, "rmse_MPa": b.rmse_MPa - a.rmse_MPa,
             "params": {k: pb[k] - pa[k] for k in pa},
             "params_relative": {k: (pb[k] - pa[k]) / abs(pa[k]) if pa[k] != 0 else math.inf for k in pa}}
+
+
+def jsonable(obj):
+    """obj with non-finite floats replaced by None and numpy scalars by Python ones (strict JSON)."""
+    if isinstance(obj, dict):
+        return {k: jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj

@@ -174,6 +174,13 @@ def test_convergence_report(db13):
     assert js["n"] == db13.n and js["m"] == 2 and set(js["params"]) == {"a", "b"}
 
 
+def test_jsonable_is_strict_json():
+    import json
+
+    obj = {"a": float("inf"), "b": [np.float64(1.5), float("nan")], "c": np.int64(3), "d": "x"}
+    assert json.loads(json.dumps(fit.jsonable(obj), allow_nan=False)) == {"a": None, "b": [1.5, None], "c": 3, "d": "x"}
+
+
 def test_bad_inputs(db13):
     c = rockmass.CRITERIA["eq13"]
     few = db13.take(np.arange(4))
