@@ -259,7 +259,11 @@ def fit_gd(criterion: Criterion, data, starts: int = 8, steps: int = 1500, polis
     if starts < 1 or steps < 1 or polish < 0:
         raise ValueError(f"fit_gd: need starts >= 1, steps >= 1, polish >= 0 (got {starts}, {steps}, {polish})")
     t0 = time.perf_counter()
+    if init is not None and np.shape(init) != (criterion.m,):
+        raise ValueError(f"fit_gd: init needs {criterion.m} values for {criterion.name}, got shape {np.shape(init)}")
     theta0 = np.asarray(start_points, float) if start_points is not None else _starts(criterion, data, starts, seed, init)
+    if theta0.ndim != 2 or theta0.shape[1] != criterion.m:
+        raise ValueError(f"fit_gd: start_points must have shape (starts, {criterion.m}), got {theta0.shape}")
     for p, col in zip(criterion.params, theta0.T):
         if np.any(col <= p.lower) or np.any(col >= p.upper):
             raise ValueError(f"fit_gd: starting value of {p.name} outside its bounds ({p.lower}, {p.upper})")
@@ -341,7 +345,7 @@ def fit_grid(criterion: Criterion, data, axes: Sequence[Sequence[float]] | None 
             new = []
             for p, a, i in zip(criterion.params, axes, best):
                 cell = (a[-1] - a[0]) / max(len(a) - 1, 1)
-                lo = max(a[i] - cell, p.lower if p.lower > -math.inf else -math.inf)
+                lo = max(a[i] - cell, p.lower)
                 hi = min(a[i] + cell, p.upper)
                 new.append(np.linspace(lo, hi, len(a)) if len(a) > 1 else a)
             axes = tuple(new)

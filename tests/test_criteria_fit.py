@@ -196,3 +196,7 @@ def test_bad_inputs(db13):
         fit.fit_gd(c, db13, starts=0)
     with pytest.raises(ValueError, match="starting value of p"):
         fit.fit_gd(c, db13, init=[0.5, -1.0, 0.5])
+    with pytest.raises(ValueError, match="init needs 3 values"):
+        fit.fit_gd(c, db13, init=[0.5, 1.0])
+    with pytest.raises(ValueError, match=r"start_points must have shape \(starts, 3\)"):
+        fit.fit_gd(c, db13, start_points=np.ones((2, 2)))
