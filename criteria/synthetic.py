@@ -17,7 +17,7 @@ from criteria.intact import modified_lade
 from criteria.joints import parse_system
 from criteria.rockmass import eq10, eq11, eq13, eq14, he2016
 
-__all__ = ["PAPER_SYSTEMS", "paper_tensors", "biaxial_strength", "confining_grid", "test_plan", "intact_database",
+__all__ = ["PAPER_SYSTEMS", "paper_tensors", "biaxial_strength", "confining_grid", "loading_plan", "intact_database",
            "jointed_database"]
 
 PAPER_SYSTEMS = ("030/15", "030/30", "030/45",
@@ -56,7 +56,7 @@ def biaxial_strength(strength: Callable, sigma_3, upper, iterations: int = 80) -
     return np.asarray(0.5 * (a + c))
 
 
-def test_plan(sigma_3, sigma_b, sigma_c: float, step: float = 0.2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def loading_plan(sigma_3, sigma_b, sigma_c: float, step: float = 0.2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The test plan of SPEC section 3 for confinements sigma_3 with biaxial strengths sigma_b (Pa):
     (sigma_2, sigma_3, biaxial flag), with sigma_2 = sigma_3 + k step sigma_c while below sigma_b,
     plus the biaxial test itself (sigma_2 = sigma_b, flag True)."""
@@ -72,9 +72,9 @@ def test_plan(sigma_3, sigma_b, sigma_c: float, step: float = 0.2) -> tuple[np.n
 
 def confining_grid(strength: Callable, sigma_c: float, fractions: Sequence[float] = CONFINEMENT,
                    step: float = 0.2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``test_plan`` for sigma_3 = fractions x sigma_c and the biaxial strengths of ``strength``."""
+    """``loading_plan`` for sigma_3 = fractions x sigma_c and the biaxial strengths of ``strength``."""
     s3 = np.asarray(fractions, dtype=float) * sigma_c
-    return test_plan(s3, biaxial_strength(strength, s3, 100.0 * sigma_c), sigma_c, step)
+    return loading_plan(s3, biaxial_strength(strength, s3, 100.0 * sigma_c), sigma_c, step)
 
 
 def _intact_fn(cohesion, phi):
@@ -114,7 +114,7 @@ def jointed_database(systems: Sequence[str] = PAPER_SYSTEMS, coefficients=PAPER_
     # One vectorised bisection for every (system, sigma_3): shapes (systems, confinements).
     s3 = np.broadcast_to(np.asarray(CONFINEMENT) * sigma_c, (len(systems), len(CONFINEMENT)))
     sb = biaxial_strength(lambda s2, s3_: sj(s2, s3_, F22, F33), s3, 100.0 * sigma_c)
-    parts = [test_plan(s3[i], sb[i], sigma_c) for i in range(len(systems))]
+    parts = [loading_plan(s3[i], sb[i], sigma_c) for i in range(len(systems))]
     idx = np.concatenate([[i] * len(p[0]) for i, p in enumerate(parts)])
     s2, s3, biax = (np.concatenate([p[k] for p in parts]) for k in range(3))
     rng = np.random.default_rng(seed)
