@@ -32,7 +32,7 @@ import functools
 import math
 import warnings
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import TYPE_CHECKING, Callable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -42,6 +42,9 @@ from jaxdem import walls as walls_mod
 from jaxdem.params import MicroParams
 from jaxdem.run import Record, simulate
 from jaxdem.step import Model, SimState
+
+if TYPE_CHECKING:
+    from jaxdem.genesis import Sample
 
 Objective = Callable[[SimState, Record], jnp.ndarray]
 
@@ -243,7 +246,7 @@ def micro_gradient(
     verify_step: if given (h > 0), also evaluate f at exp(+-h u) times the parameters, u
       the unit log-gradient direction, and flag a relative mismatch above ``verify_tol``
       between that central difference and |log-gradient| (2 more runs).
-    on_bad: "warn" (GradientWarning... a RuntimeWarning), "raise" (GradientError) or "ignore".
+    on_bad: "warn" (a RuntimeWarning naming the problems), "raise" (GradientError) or "ignore".
     Names: any of ``NAMES``: the Model's micro-parameters and bond_strength_mean/std.
     """
     if on_bad not in ("warn", "raise", "ignore"):
@@ -346,7 +349,7 @@ def value(state, params, objective, n_records, record_every, dt, names: Sequence
 
 
 def lattice_sample(cells: int = 2, seed: int = 0, radius: float = 1e-3, radius_spread: float = 0.05,
-                   jitter: float = 0.02, bond_gap: float = 0.2) -> "genesis.Sample":
+                   jitter: float = 0.02, bond_gap: float = 0.2) -> "Sample":
     """A small bonded cube for gradient studies: an FCC lattice of ``cells``^3 unit cells
     (faces included: 63 spheres for 2 cells, 172 for 3), nearest neighbours touching at
     ``radius`` (m); radii uniform in [1 - radius_spread, 1] x radius, centres jittered by a

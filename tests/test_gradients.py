@@ -7,9 +7,6 @@ plus one long run for the exploding case, so the module takes about a minute and
 """
 from __future__ import annotations
 
-import warnings
-
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
