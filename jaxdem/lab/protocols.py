@@ -15,6 +15,7 @@ the peak deviator.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from dataclasses import dataclass, field
@@ -151,12 +152,19 @@ class _ResultFile:
             f.attrs["complete"] = True
 
 
-def disc_sample(sample: Sample, diameter: float | None = None, thickness: float | None = None) -> tuple[Sample, float, float]:
+def disc_sample(sample: Sample, diameter: float | None = None, thickness: float | None = None,
+                flat_angle_deg: float = 0.0) -> tuple[Sample, float, float]:
     """Carve a Brazilian disc (axis along y) out of a cube sample; returns (disc, D, t) in m.
 
     Defaults: D = the cube's x edge and t = its y edge (t/D = 1, so a coarse sample keeps
-    ~78 % of its particles; ISRM suggests t/D ~ 0.5, reachable with ``thickness``). The
-    platens (z walls) are placed touching the top and bottom particles."""
+    ~78 % of its particles; ISRM suggests t/D ~ 0.5, reachable with ``thickness``).
+    ``flat_angle_deg`` = 2 alpha flattens the disc where the platens bear on it (a
+    flattened Brazilian disc; flats of 20 deg change 2 P / (pi D t) by about 4 %, left
+    uncorrected). Known limit: on coarse samples (13 particles across at N = 1000) the
+    disc is crushed at its few contact particles instead of splitting, and sigma_t comes
+    out far too low (measured 0.1 MPa against the paper's 1.35 MPa, flats of 20-40 deg
+    did not help); see docs/lab_tests.md. The platens (z walls) are placed touching the
+    top and bottom particles."""
     lo, hi = np.asarray(sample.box_lo), np.asarray(sample.box_hi)
     c = 0.5 * (lo + hi)
     d = float(hi[0] - lo[0]) if diameter is None else float(diameter)
@@ -165,7 +173,11 @@ def disc_sample(sample: Sample, diameter: float | None = None, thickness: float 
         raise ValueError(f"disc D = {d} m, t = {t} m does not fit the sample")
     x = sample.pos - c
     r = sample.radius
-    keep = (x[:, 0] ** 2 + x[:, 2] ** 2 <= (d / 2 - r) ** 2) & (np.abs(x[:, 1]) <= t / 2 - r)
+    if not 0 <= flat_angle_deg < 90:
+        raise ValueError(f"flat_angle_deg must be in [0, 90), got {flat_angle_deg}")
+    half_height = d / 2 * np.cos(np.radians(flat_angle_deg) / 2)
+    keep = ((x[:, 0] ** 2 + x[:, 2] ** 2 <= (d / 2 - r) ** 2) & (np.abs(x[:, 1]) <= t / 2 - r)
+            & (np.abs(x[:, 2]) <= half_height - r))
     new_index = -np.ones(sample.n_particles, np.int64)
     new_index[keep] = np.arange(int(keep.sum()))
     b = keep[sample.bond_i] & keep[sample.bond_j]
@@ -212,6 +224,11 @@ def run_test(
     if kind == "brazilian":
         sample, d, t = disc_sample(sample)
         disc = (d, t)
+        # Between frictionless flat platens a disc whose two contacts are not exactly
+        # aligned rotates away under the couple (measured: force back to zero with no
+        # bond broken); the platens get the particles' friction, as steel jaws would.
+        if params.wall_friction == 0:
+            params = dataclasses.replace(params, wall_friction=params.friction)
     t0 = time.perf_counter()
     state = genesis.to_state(sample, params, dtype)
     if dt is None:
