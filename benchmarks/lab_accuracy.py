@@ -86,7 +86,7 @@ def resolution(args):
 
             def fn(sample=sample):
                 u = _uniaxial(sample)
-                b = run_test("brazilian", sample).summary
+                b = run_test("brazilian", sample, strain_limit=0.01).summary
                 return {**u, "tensile_MPa": b["peak_MPa"], "brazilian_wall_s": b["wall_s"],
                         "genesis": sample.report}
 
