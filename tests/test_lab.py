@@ -102,6 +102,20 @@ def test_brazilian_disc_and_formula(sample):
     assert np.allclose(disc.pos, sample.pos[kept])
 
 
+def test_brazilian_summary_uses_2P_over_pi_D_t(sample):
+    from jaxdem.lab.protocols import _summary
+    from jaxdem.lab.stages import StageResult
+
+    force = np.zeros((5, 3))
+    force[:, 2] = [0.0, 1e4, 3e4, 2e4, 1e4]  # N on the platens
+    rows = {"force_N": force, "wall_strain": np.zeros((5, 3)), "broken_tensile": np.arange(5),
+            "broken_shear": np.zeros(5, int), "stress_Pa": np.zeros((5, 3))}
+    d, t = 0.05, 0.025
+    s = _summary("brazilian", StageResult("axial", rows, 5, "criterion"), 0.0, 0.0, sample, disc=(d, t))
+    assert s["peak_MPa"] == pytest.approx(2 * 3e4 / (np.pi * d * t) / 1e6, rel=1e-12)
+    assert s["peak_force_N"] == 3e4
+
+
 # --- physics on the 300-particle sample -----------------------------------------------
 
 @pytest.fixture(scope="module")
