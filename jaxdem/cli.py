@@ -59,6 +59,14 @@ def _lab(args) -> int:
     from jaxdem.lab.protocols import DEFAULT_STRAIN_RATE, run_test
     from jaxdem.params import MicroParams, load_toml
 
+    # Every argument is checked before the (possibly minutes-long) sample genesis.
+    if args.cmd == "test":
+        if args.kind == "triaxial" and args.s2 is not None and args.s2 != args.s3:
+            raise ValueError(f"triaxial needs --s2 = --s3 (or no --s2), got --s2 {args.s2} --s3 {args.s3}")
+        if args.s2 is not None and args.s2 < args.s3:
+            raise ValueError(f"--s2 ({args.s2} MPa) must be >= --s3 ({args.s3} MPa)")
+        if args.kind in ("uniaxial", "brazilian") and (args.s3 or args.s2):
+            raise ValueError(f"a {args.kind} test takes no --s3/--s2")
     params = load_toml(args.params) if args.params else MicroParams()
     dtype = {"float64": jnp.float64, "float32": jnp.float32}[args.dtype]
     out = Path(args.out)
@@ -68,12 +76,6 @@ def _lab(args) -> int:
     sample = io.cached_sample(args.particles, args.seed)
     kw = {"strain_rate": args.rate or DEFAULT_STRAIN_RATE, "dtype": dtype, "progress": not quiet}
     if args.cmd == "test":
-        if args.kind == "triaxial" and args.s2 is not None and args.s2 != args.s3:
-            raise ValueError(f"triaxial needs --s2 = --s3 (or no --s2), got --s2 {args.s2} --s3 {args.s3}")
-        if args.s2 is not None and args.s2 < args.s3:
-            raise ValueError(f"--s2 ({args.s2} MPa) must be >= --s3 ({args.s3} MPa)")
-        if args.kind in ("uniaxial", "brazilian") and (args.s3 or args.s2):
-            raise ValueError(f"a {args.kind} test takes no --s3/--s2")
         r = run_test(args.kind, sample, params, args.s3, args.s2, out=out, **kw)
         plots.stress_strain(r, out / f"{Path(r.path).stem}.png")
         if quiet:
