@@ -448,3 +448,56 @@ def test_params_in_lab_units_and_bad_params():
         sj.check_params(sj.Params(dilation_deg=95.0))
     with pytest.raises(ValueError, match="normal has shape"):
         sj.init_history(3, normal=np.zeros((2, 3)))
+
+
+def test_contacts_formed_after_a_rebuild_get_the_joint_law():
+    """The step's recipe with the real neighbour list: sides recorded at insertion, then
+    after every rebuild ``pair_normal(pair_joint(nl.i, nl.j, sides0))`` into the remapped
+    history. Two blocks of touching spheres either side of a horizontal joint (z = 0);
+    the upper block slides 3 radii along x, so pairs across the joint form that did not
+    exist at insertion. Every pair across the joint, and only those, gets n_j = +-z, and
+    a new contact there is pushed along z although its line of centres is tilted."""
+    from jaxdem import neighbours
+
+    r = 1e-3
+    g = np.arange(-3, 4, 2) * r
+    lower = np.array([[x, y, z] for x in g for y in g for z in (-3 * r, -r)])
+    upper = np.array([[x + 0.5 * r, y, z - 0.1 * r] for x in g for y in g for z in (r, 3 * r)])
+    pos0 = np.concatenate([lower, upper])
+    radius = jnp.full((len(pos0),), r)
+    block = np.repeat([0, 1], len(lower))
+    box = (np.full(3, -0.01), np.full(3, 0.01))
+    planes = joints.planes_for([JointSet(0.0, 0.0, 0.01, 1)], *box)
+    sides0 = joints.sides(jnp.asarray(pos0), planes)
+    np.testing.assert_array_equal(np.asarray(sides0[:, 0]), np.where(block == 1, 1, -1))
+
+    nl = neighbours.allocate(pos0, radius, 0.2 * r, *box, capacity_factor=3.0)
+    h = sj.init_history(nl.i.shape[0], normal=joints.pair_normal(joints.pair_joint(nl.i, nl.j, sides0), planes[0]))
+    zero = jnp.zeros_like(jnp.asarray(pos0))
+    _, h = sj.forces(of_pairs(jnp.asarray(pos0), zero, zero, radius, nl.i, nl.j, nl.valid, DT), h, LIN)
+    pos1 = pos0 + np.where(block[:, None] == 1, [3 * r, 0.0, 0.0], 0.0)
+    new = neighbours.build(nl, jnp.asarray(pos1), radius)
+    assert not bool(new.overflow)
+    h = neighbours.remap_history(nl, new, h)
+    h = h.replace(normal=joints.pair_normal(joints.pair_joint(new.i, new.j, sides0), planes[0]))
+
+    valid = np.asarray(new.valid)
+    i, j = np.asarray(new.i)[valid], np.asarray(new.j)[valid]
+    across = block[i] != block[j]
+    nrm = np.asarray(h.normal)[valid]
+    np.testing.assert_array_equal(nrm[across], np.tile([0.0, 0.0, 1.0], (across.sum(), 1)))
+    assert np.all(nrm[~across] == 0)
+    old_keys = set(zip(np.asarray(nl.i)[np.asarray(nl.valid)].tolist(), np.asarray(nl.j)[np.asarray(nl.valid)].tolist()))
+    fresh = np.array([(a, b) not in old_keys for a, b in zip(i, j)]) & across
+    assert fresh.sum() >= 8  # contacts across the joint that the insertion list did not have
+
+    geo = of_pairs(jnp.asarray(pos1), zero, zero, radius, new.i, new.j, new.valid, DT)
+    f, _ = sj.forces(geo, h, LIN)
+    touching = np.asarray(geo.overlap)[valid] > 0
+    hit = fresh & touching
+    assert hit.sum() >= 4
+    tilt = np.abs(np.asarray(geo.normal)[valid][hit][:, 0])
+    assert tilt.min() > 0.1  # their lines of centres lean well off the joint normal
+    force = np.asarray(f.force)[valid][hit]
+    np.testing.assert_allclose(force[:, :2], 0, atol=1e-12 * np.abs(force).max())
+    assert np.all(np.abs(force[:, 2]) > 0)
