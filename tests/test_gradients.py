@@ -57,8 +57,8 @@ def test_elastic_gradient_matches_central_differences(sample):
     p, st, dt = scene(sample, 1e12, 0.05)
     # Padded neighbour slots and zero shear vectors are present from the first step.
     assert int(np.sum(~np.asarray(st.nlist.valid))) > 0
-    r = grad.micro_gradient(st, p, PEAK, N_RECORDS, RECORD_EVERY, dt, names=NAMES, on_bad="raise")
-    assert r.ok and r.finite
+    r = grad.micro_gradient(st, p, PEAK, N_RECORDS, RECORD_EVERY, dt, names=NAMES, on_bad="raise", verify_step=1e-7)
+    assert r.ok and r.finite and r.check < 1e-4  # the directional difference agrees too
     fd = grad.finite_difference(st, p, PEAK, N_RECORDS, RECORD_EVERY, dt, names=NAMES,
                                 rel_step={"k_ratio": 1e-4, "friction": 1e-4, **{n: 1e-7 for n in NAMES[:2]},
                                           "k_ratio_bar": 1e-7, "radius_multiplier": 1e-7})
@@ -101,6 +101,20 @@ def test_peak_gradient_with_softening_is_finite_and_matches_fd(sample):
     assert r.gradient["bond_strength_mean"] > 0  # stronger bonds, higher peak
     brittle = grad.micro_gradient(st, p, PEAK, N_RECORDS, RECORD_EVERY, dt, names=NAMES, softening=0.0)
     assert brittle.gradient["bond_strength_mean"] == 0.0
+
+
+def test_directional_check_flags_a_gradient_that_misses_the_macroscopic_slope(sample):
+    """eps = 1e-3: the gradient is exact for tiny steps but set by single bond failures;
+    over a 1 % change of the parameters along it the peak moves differently (measured:
+    1.70e4 Pa per unit ln p by AD, 2.02e4 Pa by the difference, mismatch 0.16 against the
+    default tolerance 0.1), and the report's directional check says so."""
+    p, st, dt = scene(sample, 0.3e6, 0.05)
+    with pytest.warns(RuntimeWarning, match="disagrees with a finite difference"):
+        r = grad.micro_gradient(st, p, PEAK, N_RECORDS, RECORD_EVERY, dt, names=NAMES, softening=1e-3,
+                                verify_step=1e-2)
+    assert r.finite and not r.ok and r.check > 0.1
+    with pytest.raises(grad.GradientError, match="disagrees"):
+        r.raise_if_bad()
 
 
 def test_exploding_gradient_through_long_failure_is_reported(sample):
