@@ -91,6 +91,7 @@ def resolution(args):
                         "genesis": sample.report}
 
             rows.append(_case(path, {"particles": n, "seed": seed}, fn))
+    rows = _done(path)  # chart every case measured so far, not only this invocation's
     fig, axes = plt.subplots(1, 5, figsize=(20, 4))
     for ax, key, label in zip(axes, ["peak_MPa", "E_GPa", "nu", "tensile_MPa", "wall_s"],
                               ["UCS, MPa", "E, GPa", "nu", "tensile, MPa", "uniaxial wall time, s"]):
