@@ -6,46 +6,44 @@ import json
 import sys
 
 
+def _number(name: str, kind=float, minimum: float = 0.0, strict: bool = True):
+    """argparse type: a finite number of ``kind`` above (strict) or at least ``minimum``."""
+    def parse(text):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be {'an integer' if kind is int else 'a number'}, got {text!r}") from None
+        ok = (v > minimum if strict else v >= minimum) and v == v and abs(v) != float("inf")
+        if not ok:
+            bound = f"> {minimum:g}" if strict else f">= {minimum:g}"
+            what = "" if kind is int else "a finite number "
+            raise argparse.ArgumentTypeError(f"{name} must be {what}{bound}, got {text}")
+        return v
+    return parse
+
+
+def _positive_int(name):
+    return _number(name, int, 1, strict=False)
+
+
+def _positive_float(name):
+    return _number(name, float, 0.0, strict=True)
+
+
+def _nonneg_float(name):
+    return _number(name, float, 0.0, strict=False)
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, status 2, no usage dump
         print(f"jaxdem: error: {message}", file=sys.stderr)
         sys.exit(2)
 
 
-def _positive_int(name):
-    def f(s):
-        try:
-            v = int(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {s!r}") from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {v}")
-        return v
-    return f
 
 
-def _positive_float(name):
-    def f(s):
-        try:
-            v = float(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {s!r}") from None
-        if not v > 0 or v != v or v == float("inf"):
-            raise argparse.ArgumentTypeError(f"{name} must be a positive finite number, got {s}")
-        return v
-    return f
 
 
-def _nonneg_float(name):
-    def f(s):
-        try:
-            v = float(s)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {s!r}") from None
-        if not v >= 0 or v == float("inf"):
-            raise argparse.ArgumentTypeError(f"{name} must be a finite number >= 0, got {s}")
-        return v
-    return f
 
 
 def _lab(args) -> int:

@@ -12,6 +12,15 @@ import numpy as np  # noqa: E402
 from jaxdem.lab.protocols import LabResult  # noqa: E402
 
 
+def _save(fig, path) -> Path:
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def stress_strain(result: LabResult, path) -> Path:
     """Axial stress against axial, lateral and volumetric strain; cracks against axial strain."""
     r = result.stages[-1].rows
@@ -34,12 +43,7 @@ def stress_strain(result: LabResult, path) -> Path:
     b.set_xlabel("axial strain, %")
     b.set_ylabel("broken bonds")
     b.legend()
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def mohr_coulomb(props: dict, path) -> Path:
@@ -54,9 +58,4 @@ def mohr_coulomb(props: dict, path) -> Path:
     a.set_xlabel("sigma_3, MPa")
     a.set_ylabel("sigma_1 at peak, MPa")
     a.legend()
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
