@@ -224,3 +224,14 @@ def test_cli_bad_input_exits_2_with_one_line(args, needle, tmp_path):
     lines = [ln for ln in r.stderr.splitlines() if ln.strip() and not ln.startswith("sample:")]
     assert len(lines) == 1 and needle in lines[0], r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_plots_write_png_files(polyaxial, tmp_path):
+    from jaxdem.lab import plots
+
+    p = plots.stress_strain(polyaxial, tmp_path / "curves.png")
+    props = {"triaxial_sigma3_MPa": [0.0, 1.0, 2.0], "triaxial_peak_MPa": [5.0, 7.2, 9.4], "C0_MPa": 5.0,
+             "q": 2.2, "cohesion_MPa": 1.7, "friction_deg": 22.0}
+    m = plots.mohr_coulomb(props, tmp_path / "mc.png")
+    for f in (p, m):
+        assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f.stat().st_size > 5000
