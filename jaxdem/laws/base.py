@@ -86,3 +86,15 @@ def rotate_shear(vec: jnp.ndarray, normal: jnp.ndarray, twist: jnp.ndarray | Non
     c, s_ = jnp.cos(twist)[..., None], jnp.sin(twist)[..., None]
     # Rodrigues about n; out is already in the plane normal to n.
     return out * c + jnp.cross(normal, out) * s_
+
+
+def check_fields(params, where: str, rules) -> None:
+    """Raise ValueError naming the first field of ``params`` that breaks its rule.
+
+    rules: iterable of (field name, predicate on the array, description of the bound).
+    Concrete (non-traced) parameters only.
+    """
+    for name, ok, what in rules:
+        v = jnp.asarray(getattr(params, name))
+        if not bool(jnp.all(ok(v))):
+            raise ValueError(f"{where}: {name} = {v} must be {what}")

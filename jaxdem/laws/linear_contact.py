@@ -16,7 +16,7 @@ import jax.numpy as jnp
 
 from jaxdem._pytree import pytree_dataclass
 from jaxdem.geometry import PairGeometry, safe_norm
-from jaxdem.laws.base import PairForces, PairStiffness, rotate_shear
+from jaxdem.laws.base import PairForces, PairStiffness, check_fields, rotate_shear
 
 
 @pytree_dataclass
@@ -42,14 +42,11 @@ class History:
 
 def check_params(params: Params, where: str = "linear contact Params") -> Params:
     """Raise ValueError naming the bad value (concrete parameters only); returns params."""
-    for name, ok, what in (
+    check_fields(params, where, (
         ("E_c", lambda v: v > 0, "> 0 Pa"),
         ("k_ratio", lambda v: v > 0, "> 0"),
         ("friction", lambda v: v >= 0, ">= 0"),
-    ):
-        v = jnp.asarray(getattr(params, name))
-        if not bool(jnp.all(ok(v))):
-            raise ValueError(f"{where}: {name} = {v} must be {what}")
+    ))
     return params
 
 

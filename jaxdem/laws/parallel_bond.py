@@ -57,7 +57,7 @@ import jax.numpy as jnp
 
 from jaxdem._pytree import pytree_dataclass
 from jaxdem.geometry import PairGeometry, safe_norm
-from jaxdem.laws.base import PairForces, PairStiffness, rotate_shear
+from jaxdem.laws.base import PairForces, PairStiffness, check_fields, rotate_shear
 
 MODE_NONE, MODE_TENSILE, MODE_SHEAR = 0, 1, 2
 
@@ -112,17 +112,14 @@ class History:
 
 def check_params(params: Params, where: str = "parallel bond Params") -> Params:
     """Raise ValueError naming the bad value (concrete parameters only); returns params."""
-    for name, ok, what in (
+    check_fields(params, where, (
         ("Ebar_c", lambda v: v > 0, "> 0 Pa"),
         ("k_ratio_bar", lambda v: v > 0, "> 0"),
         ("radius_multiplier", lambda v: v > 0, "> 0"),
         ("beta", lambda v: (v >= 0) & (v <= 1), "in [0, 1]"),
         ("friction_angle_bar_deg", lambda v: (v >= 0) & (v < 90), "in [0, 90) deg"),
         ("softening", lambda v: v >= 0, ">= 0"),
-    ):
-        v = jnp.asarray(getattr(params, name))
-        if not bool(jnp.all(ok(v))):
-            raise ValueError(f"{where}: {name} = {v} must be {what}")
+    ))
     return params
 
 

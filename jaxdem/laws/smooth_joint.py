@@ -59,7 +59,7 @@ import jax.numpy as jnp
 
 from jaxdem._pytree import pytree_dataclass
 from jaxdem.geometry import PairGeometry, safe_norm
-from jaxdem.laws.base import PairForces, PairStiffness
+from jaxdem.laws.base import PairForces, PairStiffness, check_fields
 
 _MAX_EXPONENT = 60.0
 
@@ -115,7 +115,7 @@ class History:
 
 def check_params(params: Params, where: str = "smooth joint Params") -> Params:
     """Raise ValueError naming the bad value (concrete parameters only); returns params."""
-    for name, ok, what in (
+    check_fields(params, where, (
         ("k_n", lambda v: v > 0, "> 0 Pa/m"),
         ("k_s", lambda v: v > 0, "> 0 Pa/m"),
         ("B", lambda v: v >= 0, ">= 0 1/m"),
@@ -123,10 +123,7 @@ def check_params(params: Params, where: str = "smooth joint Params") -> Params:
         ("dilation_deg", lambda v: (v >= 0) & (v < 90), "in [0, 90) deg"),
         ("radius_multiplier", lambda v: v > 0, "> 0"),
         ("gap_tolerance", lambda v: v >= 0, ">= 0"),
-    ):
-        v = jnp.asarray(getattr(params, name))
-        if not bool(jnp.all(ok(v))):
-            raise ValueError(f"{where}: {name} = {v} must be {what}")
+    ))
     return params
 
 
