@@ -22,8 +22,8 @@ from jaxdem import neighbours, walls as walls_mod
 from jaxdem.laws import linear_contact, parallel_bond
 from jaxdem.params import MicroParams
 from jaxdem.run import run
-from jaxdem.state import Particles, make_particles
-from jaxdem.step import Bonds, Model, SimState, init_state
+from jaxdem.state import make_particles
+from jaxdem.step import Bonds, SimState, init_state
 from jaxdem.timestep import critical_timestep
 
 

@@ -11,7 +11,6 @@ stops with an error that names the step and the cause.
 from __future__ import annotations
 
 import math
-import time as _time
 from dataclasses import dataclass
 from typing import Callable
 
