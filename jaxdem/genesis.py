@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdem import neighbours, walls as walls_mod
+from jaxdem import joints, neighbours, walls as walls_mod
 from jaxdem.laws import linear_contact, parallel_bond
 from jaxdem.params import MicroParams
 from jaxdem.run import run
@@ -64,9 +64,16 @@ def bond_strengths(sample: Sample, params: MicroParams, floor_fraction: float = 
 
 
 def to_state(
-    sample: Sample, params: MicroParams, dtype=jnp.float64, bonded: bool = True, skin: float | None = None
+    sample: Sample, params: MicroParams, dtype=jnp.float64, bonded: bool = True, skin: float | None = None,
+    joint_sets=(), joint_sides_checking: bool = True,
 ) -> SimState:
-    """A SimState of the sample at rest inside fixed walls, bonds installed with zero force."""
+    """A SimState of the sample at rest inside fixed walls, bonds installed with zero force.
+
+    joint_sets: ``criteria.joints.JointSet`` items (or mappings of their fields) placed in
+    the sample's box; their planes are inserted (``jaxdem.joints.install``): no bond
+    crosses a plane, pairs across a plane get the smooth-joint law, with joint sides
+    checking unless ``joint_sides_checking`` is False.
+    """
     p = make_particles(sample.pos, sample.radius, params.density, dtype)
     w = walls_mod.box_walls(sample.box_lo, sample.box_hi, dtype)
     bonds = None
@@ -76,7 +83,12 @@ def to_state(
             i=jnp.asarray(sample.bond_i, jnp.int32), j=jnp.asarray(sample.bond_j, jnp.int32),
             history=parallel_bond.init_history(sample.n_bonds, dtype, st, st),
         )
-    return init_state(p, w, bonds, skin=skin)
+    state = init_state(p, w, bonds, skin=skin)
+    joint_sets = list(joint_sets)
+    if joint_sets:
+        planes = joints.planes_for(joint_sets, sample.box_lo, sample.box_hi)
+        state, _ = joints.install(state, planes, checking=joint_sides_checking)
+    return state
 
 
 def radii_for(n_particles: int | None, d_min: float | None, edge: float, ratio: float, porosity: float, rng):

@@ -101,6 +101,8 @@ def cached_sample(n_particles: int, seed: int = 0, cache=SAMPLE_CACHE, verbose: 
 def _write_tree(g: h5py.Group, obj) -> None:
     for fld in dataclasses.fields(obj):
         v = getattr(obj, fld.name)
+        if v is None:  # an optional part the run does not have (no joints, no grips)
+            continue
         if dataclasses.is_dataclass(v):
             _write_tree(g.create_group(fld.name), v)
         elif fld.metadata.get("static", False):

@@ -29,6 +29,7 @@ from collections.abc import Mapping, Sequence
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from criteria.joints import JointSet, joint_planes
 
@@ -86,3 +87,33 @@ def pair_normal(joint: jax.Array, normals: jax.Array) -> jax.Array:
     if normals.shape[0] == 0:
         return jnp.zeros(joint.shape + (3,), normals.dtype)
     return jnp.where((joint >= 0)[:, None], normals[jnp.maximum(joint, 0)], 0.0)
+
+
+def install(state, planes: tuple[jax.Array, jax.Array], checking: bool = True):
+    """Insert joint planes into a ``SimState`` (host side, once, before loading).
+
+    Records each particle's side of each plane (SPEC 6.3: at insertion), removes the
+    parallel bonds that cross a plane (PFC's genesis leaves them out), and gives every
+    pair of the current neighbour list across a plane the joint law. ``checking``: joint
+    sides checking for the rest of the run (see ``jaxdem.step.Joints``).
+    Returns (state, number of bonds removed).
+    """
+    from jaxdem.laws import smooth_joint
+    from jaxdem.step import Joints
+
+    normals, points = planes
+    p = state.particles
+    dtype = p.pos.dtype
+    normals = jnp.asarray(normals, dtype)
+    s = sides(p.pos, (normals, jnp.asarray(points, dtype)))
+    b = state.bonds
+    keep = np.asarray(pair_joint(b.i, b.j, s)) < 0
+    removed = int((~keep).sum())
+    if removed:
+        idx = jnp.asarray(np.flatnonzero(keep))
+        b = jax.tree_util.tree_map(lambda a: a[idx], b)
+    nl = state.nlist
+    normal = pair_normal(jnp.where(nl.valid, pair_joint(nl.i, nl.j, s), -1), normals)
+    joints = Joints(normals=normals, sides=s, history=smooth_joint.init_history(nl.i.shape[0], dtype, normal),
+                    checking=bool(checking))
+    return state.replace(bonds=b, joints=joints), removed

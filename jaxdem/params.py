@@ -1,8 +1,9 @@
 """Micro-parameters of the bonded-particle model (SI units), defaults = the paper's calibration.
 
 SPEC section 2: E_c = Ebar_c = 1.25 GPa, k_r = kbar_r = 2.5, mu = 0.6, bond tensile
-strength = cohesion ~ N(4.4 MPa, 1.1 MPa) per bond, lambda_bar = 1. The ball density is
-not given by the paper; 2000 kg/m^3 is used (quasi-static results do not depend on it).
+strength = cohesion ~ N(4.4 MPa, 1.1 MPa) per bond, lambda_bar = 1; modified smooth joint
+mu_J = 0.5, k_s^J = 1.0 GPa/m, k_n,min^J = 4.0 GPa/m, B^J = 31.0 1/mm. The ball density
+is not given by the paper; 2000 kg/m^3 is used (quasi-static results do not depend on it).
 """
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from dataclasses import dataclass, fields
 
 import jax.numpy as jnp
 
-from jaxdem.laws import linear_contact, parallel_bond
+from jaxdem.laws import linear_contact, parallel_bond, smooth_joint
 from jaxdem.step import Model
 
 
@@ -24,6 +25,9 @@ class MicroParams:
     radius_multiplier: lambda_bar; beta: moment contribution to edge stresses in [0, 1];
     friction_angle_bar_deg: bond friction angle phi_bar (deg); density: kg/m^3;
     damping: local damping alpha; wall_friction: mu of sphere-wall contacts.
+    joint_*: the (modified) smooth joint (SPEC 6.3): joint_friction mu_J; joint_k_n
+    (k_n,min, Pa/m) and joint_k_s (Pa/m) per unit area; joint_B (1/m, 0 = plain smooth
+    joint); joint_dilation_deg; joint_radius_multiplier lambda of the joint area.
     """
 
     E_c: float = 1.25e9
@@ -39,22 +43,31 @@ class MicroParams:
     density: float = 2000.0
     damping: float = 0.7
     wall_friction: float = 0.0
+    joint_friction: float = 0.5
+    joint_k_n: float = 4.0e9
+    joint_k_s: float = 1.0e9
+    joint_B: float = 31.0e3
+    joint_dilation_deg: float = 0.0
+    joint_radius_multiplier: float = 1.0
 
     def __post_init__(self):
-        positive = ["E_c", "Ebar_c", "k_ratio", "k_ratio_bar", "bond_strength_mean", "radius_multiplier", "density"]
+        positive = ["E_c", "Ebar_c", "k_ratio", "k_ratio_bar", "bond_strength_mean", "radius_multiplier", "density",
+                    "joint_k_n", "joint_k_s", "joint_radius_multiplier"]
         for f in fields(self):
             v = getattr(self, f.name)
             if not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ValueError(f"micro-parameter {f.name} must be a finite number, got {v!r}")
             if f.name in positive and not v > 0:
                 raise ValueError(f"micro-parameter {f.name} must be positive, got {v!r}")
-        for name in ("friction", "wall_friction", "bond_strength_std"):
+        for name in ("friction", "wall_friction", "bond_strength_std", "joint_friction", "joint_B"):
             if getattr(self, name) < 0:
                 raise ValueError(f"micro-parameter {name} must be >= 0, got {getattr(self, name)!r}")
         if not 0 <= self.beta <= 1:
             raise ValueError(f"micro-parameter beta must be in [0, 1], got {self.beta!r}")
         if not 0 <= self.damping < 1:
             raise ValueError(f"micro-parameter damping must be in [0, 1), got {self.damping!r}")
+        if not 0 <= self.joint_dilation_deg < 90:
+            raise ValueError(f"micro-parameter joint_dilation_deg must be in [0, 90), got {self.joint_dilation_deg!r}")
         if not 0 <= self.friction_angle_bar_deg < 90:
             raise ValueError(f"micro-parameter friction_angle_bar_deg must be in [0, 90), got {self.friction_angle_bar_deg!r}")
 
@@ -70,6 +83,11 @@ class MicroParams:
             ),
             damping=a(self.damping),
             dt=a(dt),
+            joint=smooth_joint.Params(
+                k_n=a(self.joint_k_n), k_s=a(self.joint_k_s), B=a(self.joint_B), friction=a(self.joint_friction),
+                dilation_deg=a(self.joint_dilation_deg), radius_multiplier=a(self.joint_radius_multiplier),
+                gap_tolerance=a(0.0),
+            ),
         )
 
 
@@ -82,14 +100,21 @@ _TOML_KEYS = {
     "bond_friction_angle_deg": ("friction_angle_bar_deg", 1.0), "density_kg_m3": ("density", 1.0),
     "damping": ("damping", 1.0), "wall_friction": ("wall_friction", 1.0),
 }
+# Section [joint].
+_TOML_JOINT_KEYS = {
+    "friction": ("joint_friction", 1.0), "k_n_GPa_per_m": ("joint_k_n", 1e9), "k_s_GPa_per_m": ("joint_k_s", 1e9),
+    "B_per_mm": ("joint_B", 1e3), "dilation_deg": ("joint_dilation_deg", 1.0),
+    "radius_multiplier": ("joint_radius_multiplier", 1.0),
+}
+_SECTIONS = {"rock": _TOML_KEYS, "joint": _TOML_JOINT_KEYS}
 
 
 def load_toml(path) -> MicroParams:
-    """Micro-parameters from a TOML file, section ``[rock]`` (user units: GPa, MPa, deg).
+    """Micro-parameters from a TOML file: sections ``[rock]`` and ``[joint]`` (user units:
+    GPa, MPa, GPa/m, 1/mm, deg).
 
-    Missing keys keep the paper's defaults; unknown keys and bad values are errors that
-    name the file and the key. Joint parameters (section ``[joint]``) come with the
-    jointed-rock issue.
+    Missing keys keep the paper's defaults; unknown sections or keys and bad values are
+    errors that name the file and the key.
     """
     import tomllib
     from pathlib import Path
@@ -101,18 +126,21 @@ def load_toml(path) -> MicroParams:
         raise ValueError(f"{path}: parameter file not found") from None
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"{path}: not valid TOML ({e})") from None
-    unknown_sections = set(data) - {"rock", "joint"}
+    unknown_sections = set(data) - set(_SECTIONS)
     if unknown_sections:
-        raise ValueError(f"{path}: unknown section(s) {sorted(unknown_sections)}; expected [rock]")
-    rock = data.get("rock", {})
+        raise ValueError(f"{path}: unknown section(s) {sorted(unknown_sections)}; expected [rock] and/or [joint]")
     kw = {}
-    for key, value in rock.items():
-        if key not in _TOML_KEYS:
-            raise ValueError(f"{path}: unknown key rock.{key}; known: {', '.join(_TOML_KEYS)}")
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValueError(f"{path}: rock.{key} must be a number, got {value!r}")
-        name, factor = _TOML_KEYS[key]
-        kw[name] = float(value) * factor
+    for section, keys in _SECTIONS.items():
+        table = data.get(section, {})
+        if not isinstance(table, dict):
+            raise ValueError(f"{path}: {section} must be a table [{section}], got {table!r}")
+        for key, value in table.items():
+            if key not in keys:
+                raise ValueError(f"{path}: unknown key {section}.{key}; known: {', '.join(keys)}")
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ValueError(f"{path}: {section}.{key} must be a number, got {value!r}")
+            name, factor = keys[key]
+            kw[name] = float(value) * factor
     try:
         return MicroParams(**kw)
     except ValueError as e:
@@ -121,7 +149,10 @@ def load_toml(path) -> MicroParams:
 
 def dump_toml(params: MicroParams) -> str:
     """TOML text of ``params`` in user units (round-trips through load_toml)."""
-    lines = ["[rock]"]
-    for key, (name, factor) in _TOML_KEYS.items():
-        lines.append(f"{key} = {getattr(params, name) / factor!r}")
-    return "\n".join(lines) + "\n"
+    lines = []
+    for section, keys in _SECTIONS.items():
+        lines.append(f"[{section}]")
+        for key, (name, factor) in keys.items():
+            lines.append(f"{key} = {getattr(params, name) / factor!r}")
+        lines.append("")
+    return "\n".join(lines)

@@ -234,4 +234,7 @@ def grow_neighbours(state: SimState, factor: float = 2.0,
     sized_by = state.nlist if overflowed is None else overflowed
     new_nl = neighbours.grow(sized_by, p.pos, p.radius, factor)
     hist = neighbours.remap_history(state.nlist, new_nl, state.contacts)
-    return state.replace(nlist=new_nl, contacts=hist)
+    joints = state.joints
+    if joints is not None:
+        joints = joints.replace(history=neighbours.remap_history(state.nlist, new_nl, joints.history))
+    return state.replace(nlist=new_nl, contacts=hist, joints=joints)

@@ -2,11 +2,13 @@
 
     nlist, hist = neighbours.update(...)        # fixed capacity, overflow flag, history remapped by key
     geom        = geometry.of_pairs(...)        # every candidate pair of the neighbour list
-    f_contact   = linear_contact.forces(...)    # every touching pair (bonded or not)
+    f_contact   = linear_contact.forces(...)    # every touching pair not across a joint
+    f_joint     = smooth_joint.forces(...)      # pairs across a joint (joint sides checking)
     f_bond      = parallel_bond.forces(...)     # the bonds installed at genesis
     f_wall      = linear_contact.forces(...)    # sphere-wall pairs
     F, M        = accumulate(...)               # one scatter-add per quantity
     particles   = integrate.leapfrog(...)       # local damping inside
+    particles   = grips.advance(...)            # rigid grips (direct shear) override their members
     walls       = walls.advance(...)            # wall reactions, servo, motion
 """
 from __future__ import annotations
@@ -16,10 +18,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdem import geometry, integrate, neighbours
+from jaxdem import grips as grips_mod
+from jaxdem import joints as joints_mod
 from jaxdem import walls as walls_mod
 from jaxdem._pytree import pytree_dataclass, static_field
 from jaxdem.geometry import PairGeometry
-from jaxdem.laws import linear_contact, parallel_bond
+from jaxdem.laws import linear_contact, parallel_bond, smooth_joint
 from jaxdem.laws.base import PairForces
 from jaxdem.state import Particles
 
@@ -34,12 +38,33 @@ class Bonds:
 
 
 @pytree_dataclass
+class Joints:
+    """Joint planes inserted into a sample (SPEC 6.3), J planes, P pair slots.
+
+    normals:  (J, 3)  unit normals of the planes (``jaxdem.joints.planes_for``)
+    sides:    (N, J) int8 side of each plane of every particle, recorded at insertion
+    history:  smooth_joint.History (P), keyed by the neighbour-list pair like ``contacts``
+    checking: static; True (joint sides checking, JSC): every step, every pair whose two
+              particles have opposite insertion sides gets the joint law (contacts that
+              form late included). False (PFC without JSC): only pairs in the list at
+              insertion keep the joint law; pairs that meet later get the rock contact
+              and interlock (the artefact JSC cures; kept to show it).
+    """
+
+    normals: jnp.ndarray
+    sides: jnp.ndarray
+    history: smooth_joint.History
+    checking: bool = static_field(default=True)
+
+
+@pytree_dataclass
 class Model:
     """Micro-parameters and numerics of a run (a pytree: differentiable leaves).
 
     contact:      linear contact between spheres (SPEC 6.1)
     wall_contact: linear contact between spheres and walls
     bond:         linear parallel bond (SPEC 6.2)
+    joint:        (modified) smooth joint (SPEC 6.3), used where the state has joints
     damping:      () local damping coefficient alpha (0.7 for quasi-static tests)
     dt:           () s timestep
     damping_smoothing: static kappa of ``integrate.local_damping`` (0: PFC's sign(v);
@@ -51,6 +76,7 @@ class Model:
     bond: parallel_bond.Params
     damping: jnp.ndarray
     dt: jnp.ndarray
+    joint: smooth_joint.Params | None = None
     damping_smoothing: float = static_field(default=0.0)
 
 
@@ -66,6 +92,8 @@ class SimState:
     bonds:         Bonds (B)
     step:          () int32 number of steps taken
     time:          () s
+    joints:        Joints or None (no joints: none of the joint code is traced)
+    grips:         grips.Grips or None (rigid groups of particles, e.g. shear boxes)
     """
 
     particles: Particles
@@ -76,6 +104,8 @@ class SimState:
     bonds: Bonds
     step: jnp.ndarray
     time: jnp.ndarray
+    joints: Joints | None = None
+    grips: grips_mod.Grips | None = None
 
 
 @pytree_dataclass
@@ -83,7 +113,7 @@ class StepInfo:
     """Diagnostics of one step (SI units).
 
     kinetic_energy:   () J   translational + rotational
-    contact_energy:   () J   strain energy in sphere-sphere and sphere-wall contacts
+    contact_energy:   () J   strain energy in sphere-sphere (rock and joint) and sphere-wall contacts
     bond_energy:      () J   strain energy in the parallel bonds
     unbalanced_ratio: ()     mean |net force| / mean |contact force| (PFC's equilibrium measure)
     max_step_disp:    () m   largest particle displacement in this step
@@ -129,9 +159,29 @@ def step(state: SimState, model: Model) -> tuple[SimState, StepInfo]:
     p, dt = state.particles, model.dt
     n = p.n
 
-    nlist, contact_hist = neighbours.update(state.nlist, p.pos, p.radius, state.contacts)
-    g_c = geometry.of_pairs(p.pos, p.vel, p.omega, p.radius, nlist.i, nlist.j, nlist.valid, dt)
-    f_c, contact_hist = linear_contact.forces(g_c, contact_hist, model.contact)
+    joints = state.joints
+    if joints is None:
+        nlist, contact_hist = neighbours.update(state.nlist, p.pos, p.radius, state.contacts)
+        g_c = geometry.of_pairs(p.pos, p.vel, p.omega, p.radius, nlist.i, nlist.j, nlist.valid, dt)
+        f_c, contact_hist = linear_contact.forces(g_c, contact_hist, model.contact)
+        pair_terms = [(g_c, f_c)]
+    else:
+        if model.joint is None:
+            raise ValueError("the state has joints but model.joint is None (MicroParams.model sets it)")
+        nlist, (contact_hist, joint_hist) = neighbours.update(
+            state.nlist, p.pos, p.radius, (state.contacts, joints.history))
+        if joints.checking:
+            joint_hist = joint_hist.replace(normal=joints_mod.pair_normal(
+                joints_mod.pair_joint(nlist.i, nlist.j, joints.sides), joints.normals))
+        g = geometry.of_pairs(p.pos, p.vel, p.omega, p.radius, nlist.i, nlist.j, nlist.valid, dt)
+        across = jnp.sum(joint_hist.normal**2, -1) > 0.25
+        g_c = g.replace(valid=g.valid & ~across)
+        f_c, contact_hist = linear_contact.forces(g_c, contact_hist, model.contact)
+        f_j, joint_hist = smooth_joint.forces(g, joint_hist, model.joint)
+        joints = joints.replace(history=joint_hist)
+        # One scatter for both laws: each slot carries one of them (the other is zero).
+        f_c = f_c.replace(force=f_c.force + f_j.force, energy=f_c.energy + f_j.energy)
+        pair_terms = [(g, f_c)]
 
     b = state.bonds
     g_b = geometry.of_pairs(p.pos, p.vel, p.omega, p.radius, b.i, b.j, jnp.ones(b.i.shape, bool), dt)
@@ -143,11 +193,14 @@ def step(state: SimState, model: Model) -> tuple[SimState, StepInfo]:
     k_w = linear_contact.stiffness(g_w, w_hist, model.wall_contact).translational
     wall_hist = walls_mod.scatter_history(state.wall_contacts, slot, g_w.valid, w_hist)
 
-    force, moment = accumulate(n, [(g_c, f_c), (g_b, f_b)], p.pos)
+    force, moment = accumulate(n, pair_terms + [(g_b, f_b)], p.pos)
     fw, mw = wall_accumulate(n, g_w, f_w, p.pos)
     force, moment = force + fw, moment + mw
 
     new_p = integrate.leapfrog(p, force, moment, dt, model.damping, model.damping_smoothing)
+    grips = state.grips
+    if grips is not None:
+        new_p, grips = grips_mod.advance(grips, p, new_p, force, dt, model.damping)
     wall_force = walls_mod.reaction(g_w, f_w.force, n)
     wall_k = jax.ops.segment_sum(k_w, g_w.i, num_segments=6)
     new_w = walls_mod.advance(state.walls, wall_force, wall_k, dt)
@@ -175,6 +228,7 @@ def step(state: SimState, model: Model) -> tuple[SimState, StepInfo]:
     new_state = state.replace(
         particles=new_p, walls=new_w, nlist=nlist, contacts=contact_hist, wall_contacts=wall_hist,
         bonds=b.replace(history=bond_hist), step=state.step + 1, time=state.time + dt,
+        joints=joints, grips=grips,
     )
     return new_state, info
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from jaxdem import geometry
 from jaxdem import walls as walls_mod
-from jaxdem.laws import linear_contact, parallel_bond
+from jaxdem.laws import linear_contact, parallel_bond, smooth_joint
 from jaxdem.step import Model, SimState
 
 
@@ -25,6 +25,12 @@ def particle_stiffness(state: SimState, model: Model) -> tuple[jnp.ndarray, jnp.
     zero_dt = jnp.zeros((), p.pos.dtype)
     g_c = geometry.of_pairs(p.pos, p.vel, p.omega, p.radius, nl.i, nl.j, nl.valid, zero_dt)
     s_c = linear_contact.stiffness(g_c, state.contacts, model.contact)
+    if state.joints is not None and model.joint is not None:
+        # A pair across a joint carries the joint law instead of the rock contact.
+        s_j = smooth_joint.stiffness(g_c, state.joints.history, model.joint)
+        across = jnp.sum(state.joints.history.normal**2, -1) > 0.25
+        s_c = s_c.replace(translational=jnp.where(across, s_j.translational, s_c.translational),
+                          rotational=jnp.where(across, 0.0, s_c.rotational))
     b = state.bonds
     g_b = geometry.of_pairs(p.pos, p.vel, p.omega, p.radius, b.i, b.j, jnp.ones(b.i.shape, bool), zero_dt)
     s_b = parallel_bond.stiffness(g_b, b.history, model.bond)

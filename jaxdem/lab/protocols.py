@@ -207,6 +207,8 @@ def run_test(
     progress: bool = False,
     record_every: int | None = None,
     chunk_records: int = 1,
+    joint_sets=(),
+    joint_sides_checking: bool = True,
 ) -> LabResult:
     """Run one lab test on ``sample`` and return its result (written to ``out`` if given).
 
@@ -214,6 +216,11 @@ def run_test(
     falls below this fraction of its peak; ``strain_limit``: or past this axial strain.
     ``record_every``: steps between history rows (default: 200 rows per 1 % axial strain).
     ``dt``: fixed timestep (s) instead of ``dt_safety`` x the critical timestep.
+    ``joint_sets``: ``criteria.joints.JointSet`` items cut through the sample's box
+    (persistent joints, smooth-joint law with ``params.joint_*``; see
+    ``genesis.to_state``); the summary then adds ``joints``, ``bonds_removed`` and the
+    fracture tensor components ``F11``, ``F22``, ``F33`` (sigma_1 = z, sigma_2 = y,
+    sigma_3 = x; SPEC section 4).
     """
     sigma2_MPa = sigma3_MPa if sigma2_MPa is None else sigma2_MPa
     s3, s2 = sigma3_MPa * 1e6, sigma2_MPa * 1e6
@@ -230,7 +237,11 @@ def run_test(
         if params.wall_friction == 0:
             params = dataclasses.replace(params, wall_friction=params.friction)
     t0 = time.perf_counter()
-    state = genesis.to_state(sample, params, dtype)
+    joint_sets = tuple(joint_sets)
+    if joint_sets and kind == "brazilian":
+        raise ValueError("joints in a Brazilian disc are not supported")
+    state = genesis.to_state(sample, params, dtype, joint_sets=joint_sets,
+                             joint_sides_checking=joint_sides_checking)
     if dt is None:
         dt = dt_safety * critical_timestep(state, params.model(1.0, dtype))
     elif not dt > 0:
@@ -241,10 +252,14 @@ def run_test(
     path = None
     rf = None
     if out is not None:
-        path = Path(out) / f"{kind}_s3-{sigma3_MPa:g}_s2-{sigma2_MPa:g}_N{sample.n_particles}_seed{sample.seed}.h5"
+        tag = "" if not joint_sets else "_j" + "+".join(
+            f"{js.dip_direction_deg:03.0f}-{js.dip_deg:02.0f}" for js in joint_sets)
+        path = Path(out) / f"{kind}_s3-{sigma3_MPa:g}_s2-{sigma2_MPa:g}_N{sample.n_particles}_seed{sample.seed}{tag}.h5"
         rf = _ResultFile(path, {"test": kind, "sigma3_MPa": sigma3_MPa, "sigma2_MPa": sigma2_MPa,
                                 "params": vars(params), "sample": sample.report, "dt_s": dt,
-                                "strain_rate_per_s": strain_rate})
+                                "strain_rate_per_s": strain_rate,
+                                "joint_sets": [dataclasses.asdict(js) for js in joint_sets],
+                                "joint_sides_checking": bool(joint_sides_checking)})
     prog = Progress(progress, 0)
     results: list[StageResult] = []
     pos_ref = np.asarray(state.particles.pos)
@@ -264,6 +279,17 @@ def run_test(
         "dt_s": dt, "strain_rate_per_s": strain_rate, "loading_ended_by": results[-1].ended_by,
         "result_file": str(path) if path else None,
     })
+    if joint_sets:
+        from criteria.fracture_tensor import fracture_tensor
+
+        ft = np.asarray(fracture_tensor(joint_sets, sample.box_lo, sample.box_hi))
+        summary.update({
+            "joints": "+".join(f"{js.dip_direction_deg:03.0f}/{js.dip_deg:02.0f}" for js in joint_sets),
+            "joint_spacing_m": [js.spacing_m for js in joint_sets], "joint_count": [js.count for js in joint_sets],
+            "joint_sides_checking": bool(joint_sides_checking),
+            "bonds_removed": int(sample.n_bonds - state.bonds.i.shape[0]),
+            "F11": float(ft[2, 2]), "F22": float(ft[1, 1]), "F33": float(ft[0, 0]),
+        })
     if rf:
         rf.finish(summary)
     return LabResult(kind, summary, results, path)
