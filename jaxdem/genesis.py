@@ -91,15 +91,17 @@ def to_state(
     return state
 
 
-def radii_for(n_particles: int | None, d_min: float | None, edge: float, ratio: float, porosity: float, rng):
-    """Radii (N,) m uniform in [R_min, ratio R_min] that fill (1 - porosity) of the cube."""
+def radii_for(n_particles: int | None, d_min: float | None, edge, ratio: float, porosity: float, rng):
+    """Radii (N,) m uniform in [R_min, ratio R_min] that fill (1 - porosity) of the box
+    (``edge``: the cube's edge, m, or the box's three edges (3,) m)."""
     if (n_particles is None) == (d_min is None):
         raise ValueError("give exactly one of n_particles and d_min")
     if not ratio >= 1:
         raise ValueError(f"size ratio D_max/D_min must be >= 1, got {ratio}")
     if not 0 < porosity < 1:
         raise ValueError(f"porosity must be in (0, 1), got {porosity}")
-    solid = (1 - porosity) * edge**3
+    volume = edge**3 if np.ndim(edge) == 0 else float(np.prod(np.asarray(edge, float)))
+    solid = (1 - porosity) * volume
     # Mean of r^3 for r uniform in [a, ratio a]: a^3 (ratio^4 - 1) / (4 (ratio - 1)) (ratio > 1).
     m3 = (ratio**4 - 1) / (4 * (ratio - 1)) if ratio > 1 else 1.0
     if d_min is not None:
@@ -188,6 +190,7 @@ def generate(
     n_particles: int | None = None,
     d_min: float | None = None,
     edge: float = 0.16,
+    size: tuple[float, float, float] | None = None,
     size_ratio: float = 1.66,
     seed: int = 0,
     params: MicroParams = MicroParams(),
@@ -202,19 +205,26 @@ def generate(
     dtype=jnp.float64,
     verbose: bool = False,
 ) -> Sample:
-    """Make a dense bonded cube of edge ``edge`` (m), by particle count or by D_min (m).
+    """Make a dense bonded cube of edge ``edge`` (m), or a box of edges ``size`` = (x, y, z)
+    (m; replaces ``edge``), by particle count or by D_min (m).
 
     bond_gap defaults to 1 % of the smallest radius. Frictionless packing (dense), then
     bonds; the returned Sample holds a report with porosity, coordination number, bond
     count, floaters remaining and the steps spent.
     """
-    if not edge > 0:
-        raise ValueError(f"sample edge must be positive, got {edge} m")
+    if size is None:
+        if not edge > 0:
+            raise ValueError(f"sample edge must be positive, got {edge} m")
+        dims = np.full(3, float(edge))
+    else:
+        dims = np.asarray(size, float)
+        if dims.shape != (3,) or not np.all(np.isfinite(dims) & (dims > 0)):
+            raise ValueError(f"sample size must be three positive edges (x, y, z) in m, got {size!r}")
     rng = np.random.default_rng(seed)
-    r_final = radii_for(n_particles, d_min, edge, size_ratio, porosity_target, rng)
+    r_final = radii_for(n_particles, d_min, edge if size is None else dims, size_ratio, porosity_target, rng)
     n = r_final.size
     lo = np.zeros(3)
-    hi = np.full(3, edge)
+    hi = dims.copy()
     start = 0.25
     pos = rng.uniform(lo + r_final[:, None] * start, hi - r_final[:, None] * start, size=(n, 3))
     packing = MicroParams(**{**vars(params), "friction": 0.0, "wall_friction": 0.0})
