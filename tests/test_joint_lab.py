@@ -1,0 +1,160 @@
+"""Joint lab tests (issue 5): direct shear and joint normal stiffness on jointed
+cylinders, their fits and their CLI.
+
+References: Coulomb's law on the joint (at full slip the shear/normal force ratio is
+mu_J exactly: every joint contact carries |F_s| = mu_J F_n along the slip, JSC keeps
+every pair across the plane on the joint law); PFC's dilation rule (under a dead load
+the closure stays put, so the upper block rises tan(psi) per unit slip); exact
+synthetic data for the fits. Sample: tests/data/box_50x50x50mm_dmin5.5mm_seed0.h5
+(362 particles, D_min 5.4 mm; the 50 x 50 mm cylinder keeps 192).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import shutil
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+import jaxdem  # noqa: F401  (float64)
+from jaxdem import cli
+from jaxdem.io import load_sample
+from jaxdem.lab import joint_tests as jt
+from jaxdem.params import MicroParams
+
+BOX = Path(__file__).parent / "data" / "box_50x50x50mm_dmin5.5mm_seed0.h5"
+
+
+@pytest.fixture(scope="module")
+def cylinder():
+    return jt.cylinder_sample(load_sample(BOX), 0.05)
+
+
+# --- fits on exact synthetic data -------------------------------------------------------
+
+def test_friction_fit_recovers_phi_and_cohesion():
+    s = np.array([0.5, 1.0, 2.0, 3.0])
+    fit = jt.fit_friction(s, 0.3 + np.tan(np.radians(31.0)) * s)
+    assert fit["friction_deg"] == pytest.approx(31.0, abs=1e-9)
+    assert fit["cohesion_MPa"] == pytest.approx(0.3, abs=1e-12) and fit["r2"] == pytest.approx(1.0)
+    one = jt.fit_friction([2.0], [1.0])  # one normal stress: the secant angle, said so
+    assert one["friction_deg"] == pytest.approx(math.degrees(math.atan(0.5)), abs=1e-12)
+    assert "secant" in one["friction_method"]
+    with pytest.raises(ValueError, match="normal stresses must be finite and > 0"):
+        jt.fit_friction([-1.0, 1.0], [0.5, 0.5])
+
+
+def test_B_fit_and_closure_curve_from_the_exact_law():
+    # The modified smooth joint above sigma*: sigma = sigma* exp(B c - 1); the intact rock
+    # linear; the jointed platen displacement = rock + joint closure at equal stress.
+    B, s_star, k_rock = 31e3, 0.13e6, 5e9
+    sig = np.linspace(0.01e6, 3e6, 4000)
+    c = (1 + np.log(sig / s_star)) / B
+    intact = {"axial_stress_Pa": sig, "axial_displacement_m": sig / k_rock}
+    jointed = {"axial_stress_Pa": sig, "axial_displacement_m": sig / k_rock + c}
+    grid, closure = jt.closure_curve(intact, jointed)
+    exact = (1 + np.log(grid / s_star)) / B
+    # Linear interpolation of the log curve: error h^2 |c''| / 8 < 3e-10 m above 0.1 MPa.
+    use = grid > 0.1e6
+    assert np.allclose(closure[use], exact[use], rtol=0, atol=1e-9)
+    fit = jt.fit_B(grid, closure, 0.3e6, 3e6)
+    assert fit["B_per_mm"] == pytest.approx(31.0, rel=1e-4) and fit["r2"] > 0.99999
+
+
+# --- direct shear (simulation, ~200 particles) -----------------------------------------
+
+@pytest.fixture(scope="module")
+def sheared(cylinder, tmp_path_factory):
+    out = tmp_path_factory.mktemp("ds")
+    r0 = jt.direct_shear(cylinder, MicroParams(), 0.2, shear_displacement_m=1.0e-3, out=out)
+    p10 = dataclasses.replace(MicroParams(), joint_dilation_deg=10.0)
+    r10 = jt.direct_shear(cylinder, p10, 0.2, shear_displacement_m=1.0e-3)
+    return r0, r10
+
+
+def test_direct_shear_follows_coulomb_on_the_joint(sheared):
+    r0, _ = sheared
+    sh = r0.rows["shear"]
+    late = sh["shear_displacement_m"] > 0.5e-3  # every contact slips by then (K_s ~ 0.5 GPa/m)
+    ratio = sh["shear_force_N"][late] / sh["normal_force_N"][late]
+    # mu_J = 0.5; measured 0.500 +- 0.002 (contacts renewing as the blocks slide).
+    assert np.median(ratio) == pytest.approx(0.5, abs=0.01)
+    assert r0.summary["peak_ratio"] == pytest.approx(0.5, abs=0.025)
+    assert abs(r0.summary["normal_MPa"] - np.mean(sh["normal_stress_Pa"][late]) / 1e6) < 0.01 * 0.2
+    with h5py.File(r0.path) as f:  # the result file is complete and holds the rows
+        assert f.attrs["complete"] and "shear_stress_Pa" in f["stages/shear"]
+        assert f["stages/shear/shear_stress_Pa"].shape[0] == sh["step"].size
+
+
+def test_dilation_angle_lifts_the_upper_block_by_tan_psi(sheared):
+    r0, r10 = sheared
+    def rate(r):
+        sh = r.rows["shear"]
+        late = sh["shear_displacement_m"] > 0.5e-3
+        return np.polyfit(sh["shear_displacement_m"][late], sh["normal_displacement_m"][late], 1)[0]
+    # psi = 0: no dilation beyond the contacts' renewal (measured slope ~ -0.00); psi = 10 deg:
+    # tan(psi) = 0.176 per unit slip, less what the renewing contacts take.
+    assert abs(rate(r0)) < 0.03
+    assert rate(r10) == pytest.approx(math.tan(math.radians(10.0)), rel=0.25)
+
+
+# --- joint normal stiffness (simulation) ----------------------------------------------
+
+def test_joint_normal_gives_log_linear_closure(cylinder):
+    r = jt.joint_normal(cylinder, MicroParams(), max_stress_MPa=1.0, strain_rate=0.5)
+    s = r.summary
+    # The paper's B = 31 /mm on the joint's contacts; the cylinder's B is of that magnitude.
+    assert 10 < s["B_per_mm"] < 90 and s["r2"] > 0.95
+    assert s["closure_at_top_mm"] > 0
+
+
+# --- CLI --------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("args, needle", [
+    (["test", "direct-shear", "--normal", "-1"], "--normal must be a finite number > 0"),
+    (["test", "direct-shear"], "direct-shear needs --normal"),
+    (["test", "triaxial", "--s3", "1", "--joints", "030/95"], "dip 95 deg is outside 0-90"),
+    (["test", "triaxial", "--s3", "1", "--joints", "030/15", "--spacing", "0"], "--spacing must be a finite number > 0"),
+    (["test", "triaxial", "--s3", "1", "--joints", "030-15"], "not of the form 'dip direction/dip'"),
+    (["test", "polyaxial", "--s3", "1", "--joints", "030/15,"], "not of the form 'ddd/dd"),
+    (["test", "joint-normal", "--normal", "1"], "are for direct-shear, not joint-normal"),
+    (["test", "brazilian", "--joints", "030/15"], "--joints works with"),
+])
+def test_cli_bad_input_exits_2_with_one_line(args, needle, tmp_path, capsys):
+    try:
+        rc = cli.main([*args, "--out", str(tmp_path)])
+    except SystemExit as e:
+        rc = e.code
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert rc == 2 and len(lines) == 1 and needle in lines[0], err
+
+
+def test_cli_joints_parse_with_commas_and_plus():
+    class A:
+        joints, spacing, count = "030/15,075/45", 42.0, 3
+    sets = cli._joint_sets(A)
+    assert [(s.dip_direction_deg, s.dip_deg, s.spacing_m, s.count) for s in sets] == [
+        (30.0, 15.0, 0.042, 3), (75.0, 45.0, 0.042, 3)]
+    A.joints = "030/15+075/45"
+    assert cli._joint_sets(A) == sets
+
+
+def test_cli_direct_shear_json(tmp_path, monkeypatch, capsys, sheared):
+    monkeypatch.chdir(tmp_path)  # the CLI's sample cache is results/samples under the cwd
+    cache = tmp_path / "results" / "samples"
+    cache.mkdir(parents=True)
+    shutil.copy(BOX, cache / BOX.name)
+    rc = cli.main(["test", "direct-shear", "--normal", "0.2", "--displacement", "0.3", "--json", "--out", "o"])
+    out, err = capsys.readouterr()
+    assert rc == 0 and err == ""  # --json: no progress bar
+    res = json.loads(out)
+    for k in ("friction_deg", "friction_method", "peak_shear_MPa", "shear_stiffness_GPa_per_m", "result_file"):
+        assert k in res
+    assert "secant" in res["friction_method"]
+    with h5py.File(tmp_path / res["result_file"][0]) as f:
+        assert f.attrs["complete"]
