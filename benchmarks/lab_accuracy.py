@@ -77,33 +77,90 @@ def rate(args):
     fig.savefig(FIGS / "lab_rate.png", dpi=110)
 
 
+BRAZILIAN_PROTOCOL = 2  # rows of older Brazilian protocols (1: stopped at the first local drop) are not charted
+
+
+def _genesis_report(sample) -> dict:
+    return {k: v for k, v in sample.report.items() if k != "disc"}
+
+
 def resolution(args):
+    """One row per (particles, seed, test): uniaxial (UCS, E, nu) and Brazilian (sigma_t)
+    are separate cases, so either can be (re)run alone; ``--tests`` picks which."""
     path = RESULTS / "resolution.jsonl"
-    rows = []
     for n in args.particles:
         for seed in args.seeds:
+            t0 = time.perf_counter()
             sample = io.cached_sample(n, seed)
+            load_s = time.perf_counter() - t0
+            for test in args.tests:
+                if test == "uniaxial":
+                    def fn(sample=sample):
+                        return {**_uniaxial(sample), "genesis": _genesis_report(sample)}
+                    key = {"particles": n, "seed": seed, "test": "uniaxial"}
+                else:
+                    def fn(sample=sample):
+                        b = run_test("brazilian", sample).summary
+                        return {"tensile_MPa": b["peak_MPa"], "peak_force_N": b["peak_force_N"],
+                                "strain_at_peak": b["strain_at_peak"], "steps": b["steps"], "wall_s": b["wall_s"],
+                                "disc_particles": b["particles"], "cracks_tensile": b["cracks_tensile"],
+                                "cracks_shear": b["cracks_shear"], "loading_ended_by": b["loading_ended_by"],
+                                "flat_angle_deg": b.get("flat_angle_deg"), "genesis": _genesis_report(sample)}
+                    key = {"particles": n, "seed": seed, "test": "brazilian", "protocol": BRAZILIAN_PROTOCOL}
+                # sample_s: genesis time on a cache miss (else the load time), for the first test run
+                _case(path, key, lambda fn=fn, load_s=load_s: {**fn(), "sample_s": load_s})
+                load_s = 0.0
+    resolution_chart(path)
 
-            def fn(sample=sample):
-                u = _uniaxial(sample)
-                b = run_test("brazilian", sample, strain_limit=0.01).summary
-                return {**u, "tensile_MPa": b["peak_MPa"], "brazilian_wall_s": b["wall_s"],
-                        "genesis": sample.report}
 
-            rows.append(_case(path, {"particles": n, "seed": seed}, fn))
+def resolution_chart(path: Path = RESULTS / "resolution.jsonl") -> None:
     rows = _done(path)  # chart every case measured so far, not only this invocation's
-    fig, axes = plt.subplots(1, 5, figsize=(20, 4))
-    for ax, key, label in zip(axes, ["peak_MPa", "E_GPa", "nu", "tensile_MPa", "wall_s"],
-                              ["UCS, MPa", "E, GPa", "nu", "tensile, MPa", "uniaxial wall time, s"]):
-        for n in sorted({r["particles"] for r in rows}):
-            v = [r[key] for r in rows if r["particles"] == n]
+    uni = [r for r in rows if r.get("test") == "uniaxial"]
+    bra = [r for r in rows if r.get("test") == "brazilian" and r.get("protocol") == BRAZILIAN_PROTOCOL]
+    fig, axes = plt.subplots(1, 5, figsize=(22, 4.2))
+    panels = [(uni, "peak_MPa", "UCS, MPa", 5.64), (uni, "E_GPa", "E, GPa", 1.03), (uni, "nu", "nu", None),
+              (bra, "tensile_MPa", "Brazilian sigma_t, MPa", 1.35)]
+    for ax, (rr, key, label, paper) in zip(axes, panels):
+        for n in sorted({r["particles"] for r in rr}):
+            v = [r[key] for r in rr if r["particles"] == n]
             ax.plot([n] * len(v), v, "o", color="C0", alpha=0.6)
             ax.plot(n, np.median(v), "_", color="k", ms=20)
+        if paper is not None:
+            ax.axhline(paper, color="C3", ls=":", label="paper (103,663 particles)")
+            ax.legend(fontsize=8)
         ax.set_xscale("log")
-        ax.set_xlabel("particles")
+        ax.set_xlabel("particles in the cube")
         ax.set_ylabel(label)
+    ax = axes[4]
+    for rr, m, lab in ((uni, "o", "uniaxial"), (bra, "s", "Brazilian")):
+        if rr:
+            ax.loglog([r["particles"] for r in rr], [r["wall_s"] for r in rr], m, alpha=0.6, label=lab)
+    fit = wall_time_fit(uni)
+    if fit is not None:
+        x = np.geomspace(min(r["particles"] for r in uni), 103663, 50)
+        ax.loglog(x, fit["c"] * x ** (4 / 3), "k--", lw=1, label="uniaxial fit c N^(4/3)")
+        ax.plot(103663, fit["c"] * 103663 ** (4 / 3), "k*", ms=10)
+    ax.set_xlabel("particles")
+    ax.set_ylabel("wall time of the test, s")
+    ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(FIGS / "lab_resolution.png", dpi=110)
+
+
+def wall_time_fit(rows: list[dict]) -> dict | None:
+    """Least-squares fit wall = c N^(4/3) (per-step cost ~ N, steps ~ N^(1/3) at a fixed
+    strain rate since dt ~ R ~ N^(-1/3)) in log space, and the free power-law fit for comparison."""
+    rows = [r for r in rows if r.get("wall_s")]
+    if len({r["particles"] for r in rows}) < 2:
+        return None
+    n = np.array([r["particles"] for r in rows], float)
+    w = np.array([r["wall_s"] for r in rows], float)
+    c = float(np.exp(np.mean(np.log(w) - 4 / 3 * np.log(n))))
+    p, lc = np.polyfit(np.log(n), np.log(w), 1)
+    steps = np.array([r["steps"] for r in rows], float)
+    ps, lcs = np.polyfit(np.log(n), np.log(steps), 1)
+    return {"c": c, "power": float(p), "c_free": float(np.exp(lc)), "steps_power": float(ps),
+            "steps_c": float(np.exp(lcs))}
 
 
 def numerics(args):
@@ -134,6 +191,7 @@ def main():
     ap.add_argument("study", choices=["rate", "resolution", "numerics"])
     ap.add_argument("--particles", type=int, nargs="+", default=[1000])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--tests", nargs="+", choices=["uniaxial", "brazilian"], default=["uniaxial", "brazilian"])
     ap.add_argument("--rates", type=float, nargs="+", default=[0.02, 0.05, 0.1, 0.2, 0.5, 1.0])
     ap.add_argument("--safeties", type=float, nargs="+", default=[0.3, 0.5, 0.8, 0.95])
     args = ap.parse_args()

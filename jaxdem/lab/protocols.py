@@ -28,13 +28,15 @@ import numpy as np
 from jaxdem import __version__, genesis
 from jaxdem.genesis import Sample
 from jaxdem.lab import measure
-from jaxdem.lab.stages import Equilibrium, PostPeak, Progress, Stage, StageResult, WallMode, run_stage
+from jaxdem.lab.stages import Equilibrium, Jaws, PostPeak, Progress, Stage, StageResult, WallMode, run_stage
 from jaxdem.params import MicroParams
 from jaxdem.timestep import critical_timestep
 
 F, S, V = WallMode.FREE, WallMode.SERVO, WallMode.VELOCITY
 KINDS = ("uniaxial", "triaxial", "polyaxial", "biaxial", "brazilian")
 DEFAULT_STRAIN_RATE = 0.1  # 1/s; see docs/lab_tests.md for the loading-rate study
+JAW_ARC_DEG = 20.0  # contact arc 2 alpha of the Brazilian jaws (docs/lab_tests.md, "Brazilian test")
+BRAZILIAN_CONFIRM_STRAIN = 0.002  # a Brazilian drop must last 0.2 % more strain: splitting, not seating
 
 
 @dataclass
@@ -45,6 +47,7 @@ class LabResult:
     summary: dict
     stages: list[StageResult] = field(default_factory=list)
     path: Path | None = None
+    state: object = None  # the final SimState (bond break steps and positions: crack maps)
 
 
 def stages_for(kind: str, sigma3: float, sigma2: float, rate: float, drop_to: float, strain_limit: float) -> list[Stage]:
@@ -87,12 +90,20 @@ def _summary(kind: str, loading: StageResult, sigma3: float, sigma2: float, samp
     r = loading.rows
     sig = r["stress_Pa"]
     if kind == "brazilian":
-        force = r["force_N"][:, 2]
+        jaws = "jaw_force_N" in r
+        force = r["jaw_force_N"] if jaws else r["force_N"][:, 2]
+        strain = r["jaw_strain"] if jaws else r["wall_strain"][:, 2]
         kp, p_peak = measure.peak(force)
-        d, t = disc
-        return {"peak_MPa": 2 * p_peak / (np.pi * d * t) / 1e6, "peak_force_N": p_peak,
-                "strain_at_peak": float(r["wall_strain"][kp, 2]), "E_GPa": None, "nu": None,
-                "cracks_tensile": int(r["broken_tensile"][-1]), "cracks_shear": int(r["broken_shear"][-1])}
+        d, t, arc_deg, jaw_particles = (tuple(disc) + (None, None))[:4]
+        out = {"peak_MPa": brazilian_tensile(p_peak, d, t) / 1e6, "peak_force_N": p_peak,
+               "strain_at_peak": float(strain[kp]), "E_GPa": None, "nu": None,
+               "cracks_at_peak": int(r["broken_tensile"][kp] + r["broken_shear"][kp]),
+               "cracks_tensile": int(r["broken_tensile"][-1]), "cracks_shear": int(r["broken_shear"][-1]),
+               "disc_D_m": d, "disc_t_m": t, "loading": "jaws" if jaws else "flat platens"}
+        if jaws:
+            out.update({"jaw_arc_deg": arc_deg, "jaw_particles": jaw_particles,
+                        "peak_hondros_MPa": brazilian_tensile(p_peak, d, t, arc_deg) / 1e6})
+        return out
     axes = [1, 2] if kind == "biaxial" else [2]
     s1 = sig[:, axes].mean(1)
     ax = r["wall_strain"][:, axes].mean(1)
@@ -152,6 +163,18 @@ class _ResultFile:
             f.attrs["complete"] = True
 
 
+def brazilian_tensile(force_N: float, diameter: float, thickness: float, arc_deg: float | None = None) -> float:
+    """Tensile strength (Pa) from the peak load P (N) of a disc D x t (m): the ISRM
+    formula 2 P / (pi D t); with ``arc_deg`` = 2 alpha, Hondros' stress at the centre for
+    a radial pressure over two arcs of 2 alpha whose resultant is P:
+    2 P / (pi D t) (sin 2 alpha - alpha) / sin alpha (0.964 x ISRM at 20 deg)."""
+    s = 2 * force_N / (np.pi * diameter * thickness)
+    if arc_deg is None:
+        return float(s)
+    a = np.radians(arc_deg) / 2
+    return float(s * (np.sin(2 * a) - a) / np.sin(a))
+
+
 def disc_sample(sample: Sample, diameter: float | None = None, thickness: float | None = None,
                 flat_angle_deg: float = 0.0) -> tuple[Sample, float, float]:
     """Carve a Brazilian disc (axis along y) out of a cube sample; returns (disc, D, t) in m.
@@ -191,6 +214,37 @@ def disc_sample(sample: Sample, diameter: float | None = None, thickness: float 
     return disc, d, t
 
 
+def jaw_members(disc: Sample, diameter: float, arc_deg: float = JAW_ARC_DEG) -> np.ndarray:
+    """(N,) int: 0 for the particles of the bottom jaw, 1 for the top jaw, -1 for the disc.
+
+    A jaw is the disc's outer layer (outer surface within one mean particle diameter of
+    the rim) within +-arc_deg / 2 of the pole, made a rigid grip: a curved jaw that fits
+    the carved disc exactly and spreads the load over the arc and the whole thickness,
+    where a flat platen on the rough carved surface bears on its one or two highest
+    particles (docs/lab_tests.md). Raises ValueError if a jaw has fewer than 3 particles."""
+    if not 0 < arc_deg < 90:
+        raise ValueError(f"jaw arc must be in (0, 90) deg, got {arc_deg}")
+    c = 0.5 * (np.asarray(disc.box_lo) + np.asarray(disc.box_hi))
+    x = disc.pos - c
+    rho = np.hypot(x[:, 0], x[:, 2])
+    shell = 2 * float(np.mean(disc.radius))
+    outer = rho + disc.radius >= diameter / 2 - shell
+    polar = np.degrees(np.arctan2(np.abs(x[:, 0]), np.abs(x[:, 2])))  # angle from the nearer pole
+    member = np.where(outer & (polar <= arc_deg / 2), np.where(x[:, 2] > 0, 1, 0), -1)
+    counts = np.bincount(member[member >= 0], minlength=2)
+    if counts.min() < 3:
+        raise ValueError(f"Brazilian jaws of {arc_deg} deg hold {counts.tolist()} particles (need >= 3 each): "
+                         "sample too coarse or arc too small")
+    return member
+
+
+def _jawed(disc: Sample, member: np.ndarray) -> Sample:
+    """The disc without the bonds that touch a jaw particle (jaws push, never pull)."""
+    free = member < 0
+    b = free[disc.bond_i] & free[disc.bond_j]
+    return dataclasses.replace(disc, bond_i=disc.bond_i[b], bond_j=disc.bond_j[b], bond_score=disc.bond_score[b])
+
+
 def run_test(
     kind: str,
     sample: Sample,
@@ -209,6 +263,7 @@ def run_test(
     chunk_records: int = 1,
     joint_sets=(),
     joint_sides_checking: bool = True,
+    jaw_arc_deg: float | None = JAW_ARC_DEG,
 ) -> LabResult:
     """Run one lab test on ``sample`` and return its result (written to ``out`` if given).
 
@@ -221,6 +276,11 @@ def run_test(
     ``genesis.to_state``); the summary then adds ``joints``, ``bonds_removed`` and the
     fracture tensor components ``F11``, ``F22``, ``F33`` (sigma_1 = z, sigma_2 = y,
     sigma_3 = x; SPEC section 4).
+    ``jaw_arc_deg`` (Brazilian only): contact arc 2 alpha of the curved jaws that load the
+    disc (rigid grips fitted to it, see ``jaw_members``); None: flat platens (the z walls,
+    with the particles' friction). Either way the test ends once the load has stayed
+    below ``drop_to`` x its peak for a further 0.2 % strain (``BRAZILIAN_CONFIRM_STRAIN``),
+    so a local drop at the contacts that the load recovers from does not end it.
     """
     sigma2_MPa = sigma3_MPa if sigma2_MPa is None else sigma2_MPa
     s3, s2 = sigma3_MPa * 1e6, sigma2_MPa * 1e6
@@ -228,14 +288,23 @@ def run_test(
         raise ValueError(f"timestep safety factor must be in (0, 1], got {dt_safety}")
     stages = stages_for(kind, s3, s2, strain_rate, drop_to, strain_limit)
     disc = None
+    member = None
     if kind == "brazilian":
         sample, d, t = disc_sample(sample)
-        disc = (d, t)
-        # Between frictionless flat platens a disc whose two contacts are not exactly
-        # aligned rotates away under the couple (measured: force back to zero with no
-        # bond broken); the platens get the particles' friction, as steel jaws would.
-        if params.wall_friction == 0:
-            params = dataclasses.replace(params, wall_friction=params.friction)
+        end = PostPeak(axes=(2,), drop_to=drop_to, strain_limit=strain_limit, confirm_strain=BRAZILIAN_CONFIRM_STRAIN)
+        if jaw_arc_deg is not None:
+            member = jaw_members(sample, d, jaw_arc_deg)
+            sample = _jawed(sample, member)
+            # Walls all free: the jaws (rigid grips, velocity set below) carry the load.
+            stages = [Stage("axial", (F, F, F), end=end, reset_strain=True, jaws=Jaws(d, 2 / (np.pi * d * t)))]
+        else:
+            stages = [dataclasses.replace(stages[0], end=end)]
+            # Between frictionless flat platens a disc whose two contacts are not exactly
+            # aligned rotates away under the couple (measured: force back to zero with no
+            # bond broken); the platens get the particles' friction, as steel jaws would.
+            if params.wall_friction == 0:
+                params = dataclasses.replace(params, wall_friction=params.friction)
+        disc = (d, t, jaw_arc_deg, None if member is None else np.bincount(member[member >= 0]).tolist())
     t0 = time.perf_counter()
     joint_sets = tuple(joint_sets)
     if joint_sets and kind == "brazilian":
@@ -247,6 +316,16 @@ def run_test(
     elif not dt > 0:
         raise ValueError(f"timestep must be positive, got {dt} s")
     model = params.model(dt, dtype)
+    if kind == "brazilian":
+        # Room for the whole strain limit (fine discs need more steps than a cube's default).
+        stages = [dataclasses.replace(st, max_steps=max(st.max_steps, int(1.2 * strain_limit / (strain_rate * dt))))
+                  for st in stages]
+    if member is not None:
+        from jaxdem.grips import make_grips
+
+        v = strain_rate * disc[0] / 2  # each jaw closes at rate D / 2, as a platen would
+        state = state.replace(grips=make_grips(member, np.asarray(state.particles.mass),
+                                               velocity=[[0.0, 0.0, v], [0.0, 0.0, -v]], dtype=dtype))
     if record_every is None:
         record_every = int(max(10, min(2000, 0.01 / (strain_rate * dt) / 200)))
     path = None
@@ -292,4 +371,4 @@ def run_test(
         })
     if rf:
         rf.finish(summary)
-    return LabResult(kind, summary, results, path)
+    return LabResult(kind, summary, results, path, state)

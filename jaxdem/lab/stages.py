@@ -54,6 +54,21 @@ class PostPeak:
     drop_to: float = 0.8
     strain_limit: float = 0.03
     min_peak_Pa: float = 1e3
+    # The drop must last this much further axial strain (the load staying below
+    # drop_to x peak throughout): a local crushing drop that the load recovers from
+    # does not end the test. 0: stop at the first row below (cube tests).
+    confirm_strain: float = 0.0
+
+
+@dataclass(frozen=True)
+class Jaws:
+    """The load of a stage taken from two rigid grips (``state.grips``; 0: bottom, 1:
+    top) closing along z instead of from the walls: force P = mean of their z reactions
+    (N), strain = their closure / ``length_m``, stress = ``stress_per_N`` x P (Pa per N;
+    2 / (pi D t) for a Brazilian disc). Rows then add ``jaw_force_N`` and ``jaw_strain``."""
+
+    length_m: float
+    stress_per_N: float
 
 
 @dataclass(frozen=True)
@@ -73,6 +88,7 @@ class Stage:
     end: Equilibrium | PostPeak = field(default_factory=Equilibrium)
     max_steps: int = 200_000
     reset_strain: bool = False
+    jaws: Jaws | None = None
 
 
 def apply_stage_walls(state: SimState, stage: Stage) -> SimState:
@@ -145,6 +161,21 @@ ROW_FIELDS = ("step", "time_s", "stress_Pa", "force_N", "wall_strain", "fit_stra
               "broken_tensile", "broken_shear", "unbalanced_ratio", "kinetic_energy_J")
 
 
+def post_peak_update(end: PostPeak, info: dict, load: float, strain: float, cracks: int) -> bool:
+    """One row of the ``PostPeak`` criterion: load (Pa), strain and broken bonds so far;
+    ``info`` carries the peak and the drop's start between rows (start with ``{}``).
+    Returns True when the stage should stop."""
+    info["peak"] = max(info.get("peak", -np.inf), load)
+    cracked = cracks > info.setdefault("cracks0", cracks)
+    below = cracked and info["peak"] > end.min_peak_Pa and load < end.drop_to * info["peak"]
+    if not below:
+        info["below_since"] = None
+    elif info.get("below_since") is None:
+        info["below_since"] = strain
+    past_peak = below and strain - info["below_since"] >= end.confirm_strain
+    return bool(past_peak or strain > end.strain_limit)
+
+
 def run_stage(
     state: SimState, model: Model, stage: Stage, pos_ref: np.ndarray, record_every: int = 50,
     chunk_records: int = 10, progress: Progress | None = None, on_rows=None,
@@ -153,7 +184,10 @@ def run_stage(
     strains are measured from (updated by the caller at stage starts that reset strain).
     ``on_rows(rows)`` is called with each chunk's rows (for result files)."""
     state = apply_stage_walls(state, stage)
-    rows: dict[str, list] = {k: [] for k in ROW_FIELDS}
+    fields = ROW_FIELDS + (("jaw_force_N", "jaw_strain") if stage.jaws is not None else ())
+    if stage.jaws is not None and (state.grips is None or state.grips.mass.shape[0] != 2):
+        raise ValueError("a stage loaded by jaws needs state.grips with two grips (bottom, top)")
+    rows: dict[str, list] = {k: [] for k in fields}
     info = {"hold": 0, "peak": -np.inf, "steps": 0, "stop": False}
     servo_axes = [a for a, m in enumerate(stage.modes) if m is WallMode.SERVO]
     targets = np.asarray(stage.target_Pa, float)
@@ -170,6 +204,11 @@ def run_stage(
             "unbalanced_ratio": float(np.median(h["unbalanced_ratio"])),
             "kinetic_energy_J": float(h["kinetic_energy"][-1]),
         }
+        if stage.jaws is not None:
+            f = np.asarray(s.grips.force)[:, 2]
+            u = np.asarray(s.grips.displacement)[:, 2]
+            new["jaw_force_N"] = float(0.5 * (f[1] - f[0]))  # the disc pushes the top jaw up, the bottom down
+            new["jaw_strain"] = float((u[0] - u[1]) / stage.jaws.length_m)
         for k, v in new.items():
             rows[k].append(v)
         if on_rows is not None:
@@ -184,13 +223,13 @@ def run_stage(
             done = info["hold"] >= stage.end.hold
         else:
             e = stage.end
-            load = float(np.mean(sig[list(e.axes)]))
-            info["peak"] = max(info["peak"], load)
-            strain = float(np.mean(wall_strain[list(e.axes)]))
-            cracked = new["broken_tensile"] + new["broken_shear"] > info.setdefault(
-                "cracks0", new["broken_tensile"] + new["broken_shear"])
-            past_peak = cracked and info["peak"] > e.min_peak_Pa and load < e.drop_to * info["peak"]
-            done = past_peak or strain > e.strain_limit
+            if stage.jaws is not None:
+                load = stage.jaws.stress_per_N * new["jaw_force_N"]
+                strain = new["jaw_strain"]
+            else:
+                load = float(np.mean(sig[list(e.axes)]))
+                strain = float(np.mean(wall_strain[list(e.axes)]))
+            done = post_peak_update(e, info, load, strain, new["broken_tensile"] + new["broken_shear"])
             frac = min(1.0, strain / e.strain_limit)
         if progress is not None:
             progress.update(stage.name, info["steps"], frac)

@@ -1,0 +1,122 @@
+"""Brazilian test: the formula, the stop criterion on synthetic curves, the jaws, a small disc."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import jaxdem  # noqa: F401  (float64)
+from jaxdem.io import load_sample
+from jaxdem.lab.protocols import BRAZILIAN_CONFIRM_STRAIN, brazilian_tensile, disc_sample, jaw_members, run_test
+from jaxdem.lab.stages import PostPeak, post_peak_update
+
+DATA = Path(__file__).parent / "data" / "cube_N300_seed0.h5"
+
+
+@pytest.fixture(scope="module")
+def sample():
+    return load_sample(DATA)
+
+
+def _stop_row(end: PostPeak, load, strain, cracks) -> int | None:
+    info: dict = {}
+    for k, (s, e, c) in enumerate(zip(load, strain, cracks)):
+        if post_peak_update(end, info, float(s), float(e), int(c)):
+            return k
+    return None
+
+
+def _seating_then_split():
+    """A disc curve: rise to 1 MPa at 0.2 %, a local crushing drop to 0.5 MPa (bonds at a
+    contact break), recovery, the split at 2 MPa at 0.6 %, then 0.1 MPa residual."""
+    e = np.arange(0, 0.012, 1e-5)
+    s = np.where(e < 0.002, e / 0.002, 0.0)
+    s = np.where((e >= 0.002) & (e < 0.0025), 0.5, s)  # local drop, lasts 0.05 % strain
+    s = np.where((e >= 0.0025) & (e < 0.006), 0.5 + 1.5 * (e - 0.0025) / 0.0035, s)
+    s = np.where(e >= 0.006, 0.1, s) * 1e6
+    cracks = np.where(e < 0.002, 0, np.where(e < 0.006, 5, 100))
+    return s, e, cracks
+
+
+def test_post_peak_stops_after_the_split_not_at_a_local_drop():
+    s, e, c = _seating_then_split()
+    # The cube criterion (no confirmation) stops at the first row of the local drop.
+    k0 = _stop_row(PostPeak(drop_to=0.8, strain_limit=0.03), s, e, c)
+    assert e[k0] == pytest.approx(0.002)
+    # The Brazilian one rides through it and stops 0.2 % past the split.
+    k = _stop_row(PostPeak(drop_to=0.8, strain_limit=0.03, confirm_strain=BRAZILIAN_CONFIRM_STRAIN), s, e, c)
+    assert e[k] == pytest.approx(0.006 + BRAZILIAN_CONFIRM_STRAIN, abs=1.5e-5)
+    assert s[: k + 1].max() == pytest.approx(2e6, rel=1e-2)
+    # A drop before any bond broke (seating) never counts, and a curve that never drops
+    # runs to the strain limit.
+    assert _stop_row(PostPeak(drop_to=0.8, strain_limit=0.01, confirm_strain=0.002), s, e, np.zeros_like(c)) \
+        == int(np.argmax(e > 0.01))
+    rising = e * 1e9
+    assert e[_stop_row(PostPeak(strain_limit=0.005, confirm_strain=0.002), rising, e, np.arange(e.size))] > 0.005
+
+
+def test_brazilian_formula_and_hondros_arc_by_superposition():
+    d, t, p = 0.05, 0.025, 3e4
+    assert brazilian_tensile(p, d, t) == pytest.approx(2 * p / (np.pi * d * t), rel=1e-15)
+    # Arc loading: superpose diametral point-load pairs dP at angle phi from the load axis;
+    # each gives at the centre 2 dP / (pi D t) across its line and -6 dP / (pi D t) along it
+    # (Timoshenko & Goodier). Radial pressure q over |phi| <= alpha, resultant P along z.
+    for arc in (10.0, 20.0, 40.0):
+        a = np.radians(arc) / 2
+        phi = np.linspace(-a, a, 20001)
+        w = np.cos(phi)  # radial pressure, uniform: dP ~ dphi; z-resultant ~ cos(phi) dphi
+        q = p / np.trapezoid(w, phi)
+        sxx = np.trapezoid(2 * q / (np.pi * d * t) * (np.cos(phi) ** 2 - 3 * np.sin(phi) ** 2), phi)
+        assert brazilian_tensile(p, d, t, arc) == pytest.approx(sxx, rel=1e-8)
+    assert brazilian_tensile(p, d, t, 20.0) / brazilian_tensile(p, d, t) == pytest.approx(0.9645, abs=1e-4)
+
+
+def test_jaws_are_the_outer_layer_of_the_loaded_arcs(sample):
+    disc, d, t = disc_sample(sample)
+    arc = 40.0
+    m = jaw_members(disc, d, arc)
+    c = 0.5 * (disc.box_lo + disc.box_hi)
+    x = disc.pos - c
+    polar = np.degrees(np.arctan2(np.abs(x[:, 0]), np.abs(x[:, 2])))
+    rim = np.hypot(x[:, 0], x[:, 2]) + disc.radius
+    for g, sign in ((0, -1), (1, 1)):
+        sel = m == g
+        assert sel.sum() >= 3
+        assert np.all(np.sign(x[sel, 2]) == sign) and np.all(polar[sel] <= arc / 2)
+        assert np.all(rim[sel] >= d / 2 - 2 * disc.radius.mean())
+    # Every outer particle of the arcs is in a jaw: the jaw fits the whole rough surface.
+    outer = (rim >= d / 2 - 2 * disc.radius.mean()) & (polar <= arc / 2)
+    assert np.array_equal(outer, m >= 0)
+    # A wider arc holds more particles; an arc of no width is refused.
+    assert (jaw_members(disc, d, 60.0) >= 0).sum() > (m >= 0).sum()
+    with pytest.raises(ValueError, match="jaw arc"):
+        jaw_members(disc, d, 0.0)
+
+
+def test_small_disc_splits_along_the_loaded_diameter(sample):
+    """127-particle disc between 40 deg jaws at 1 /s (speed; the value is not converged):
+    the test ends on its criterion after the load dropped for good, and the cracks up to
+    the peak lie along the loaded diameter (a split, not crushing at the jaws, which
+    would put them at |z| ~ R)."""
+    r = run_test("brazilian", sample, strain_rate=1.0, jaw_arc_deg=40.0)
+    s = r.summary
+    rows = r.stages[-1].rows
+    f, e = rows["jaw_force_N"], rows["jaw_strain"]
+    assert s["loading_ended_by"] == "criterion" and e[-1] < 0.03
+    kp = int(np.argmax(f))
+    assert s["peak_force_N"] == f[kp] and s["peak_MPa"] == pytest.approx(brazilian_tensile(f[kp], s["disc_D_m"],
+                                                                                             s["disc_t_m"]) / 1e6)
+    # Stopped because the load stayed below 0.8 x peak for the confirmation strain.
+    low = f < 0.8 * f[kp]
+    k0 = len(low) - np.argmax(~low[::-1])  # first row of the final low run
+    assert k0 > kp and e[-1] - e[k0] >= BRAZILIAN_CONFIRM_STRAIN - 1e-12
+    h = r.state.bonds.history
+    bs, bp = np.asarray(h.break_step), np.asarray(h.break_position)
+    pre = (bs >= 0) & (bs <= rows["step"][kp])
+    c = 0.5 * (sample.box_lo + sample.box_hi)
+    radius = s["disc_D_m"] / 2
+    assert pre.sum() >= 3
+    assert np.mean(np.abs(bp[pre, 0] - c[0]) < 0.4 * radius) >= 0.8
+    assert np.mean(np.abs(bp[pre, 2] - c[2]) < 0.8 * radius) >= 0.8
+    assert s["cracks_tensile"] > s["cracks_shear"]
