@@ -133,17 +133,16 @@ def accumulate(n: int, pairs: list[tuple[PairGeometry, PairForces]], pos: jnp.nd
 
     Returns force (N, 3) N, moment (N, 3) N m. Padded slots carry zero force.
     """
-    idx, f_all, m_all = [], [], []
+    idx, rows = [], []
     for g, f in pairs:
         lever_j = g.contact_point - pos[g.j]
         lever_i = g.contact_point - pos[g.i]
         idx += [g.j, g.i]
-        f_all += [f.force, -f.force]
-        m_all += [f.moment + jnp.cross(lever_j, f.force), -f.moment - jnp.cross(lever_i, f.force)]
-    idx = jnp.concatenate(idx)
-    force = jax.ops.segment_sum(jnp.concatenate(f_all), idx, num_segments=n)
-    moment = jax.ops.segment_sum(jnp.concatenate(m_all), idx, num_segments=n)
-    return force, moment
+        rows += [jnp.concatenate([f.force, f.moment + jnp.cross(lever_j, f.force)], axis=1),
+                 jnp.concatenate([-f.force, -f.moment - jnp.cross(lever_i, f.force)], axis=1)]
+    # One scatter of (force, moment) rows: XLA's CPU scatter costs per row, not per column.
+    out = jax.ops.segment_sum(jnp.concatenate(rows), jnp.concatenate(idx), num_segments=n)
+    return out[:, :3], out[:, 3:]
 
 
 def wall_accumulate(n: int, g: PairGeometry, f: PairForces, pos: jnp.ndarray):
