@@ -95,18 +95,20 @@ def test_jaws_are_the_outer_layer_of_the_loaded_arcs(sample):
 
 
 def test_small_disc_splits_along_the_loaded_diameter(sample):
-    """127-particle disc between 40 deg jaws at 1 /s (speed; the value is not converged):
+    """127-particle disc between the default 60 deg jaws at 1 /s (speed; the value is not converged):
     the test ends on its criterion after the load dropped for good, and the cracks up to
     the peak lie along the loaded diameter (a split, not crushing at the jaws, which
     would put them at |z| ~ R)."""
-    r = run_test("brazilian", sample, strain_rate=1.0, jaw_arc_deg=40.0)
+    r = run_test("brazilian", sample, strain_rate=1.0)
     s = r.summary
     rows = r.stages[-1].rows
     f, e = rows["jaw_force_N"], rows["jaw_strain"]
     assert s["loading_ended_by"] == "criterion" and e[-1] < 0.03
     kp = int(np.argmax(f))
-    assert s["peak_force_N"] == f[kp] and s["peak_MPa"] == pytest.approx(brazilian_tensile(f[kp], s["disc_D_m"],
-                                                                                             s["disc_t_m"]) / 1e6)
+    d, t = s["disc_D_m"], s["disc_t_m"]
+    assert s["peak_force_N"] == f[kp]
+    assert s["peak_MPa"] == pytest.approx(brazilian_tensile(f[kp], d, t, s["jaw_arc_deg"]) / 1e6, rel=1e-12)
+    assert s["peak_isrm_MPa"] == pytest.approx(2 * f[kp] / (np.pi * d * t) / 1e6, rel=1e-12)
     # Stopped because the load stayed below 0.8 x peak for the confirmation strain.
     low = f < 0.8 * f[kp]
     k0 = len(low) - np.argmax(~low[::-1])  # first row of the final low run

@@ -35,7 +35,7 @@ from jaxdem.timestep import critical_timestep
 F, S, V = WallMode.FREE, WallMode.SERVO, WallMode.VELOCITY
 KINDS = ("uniaxial", "triaxial", "polyaxial", "biaxial", "brazilian")
 DEFAULT_STRAIN_RATE = 0.1  # 1/s; see docs/lab_tests.md for the loading-rate study
-JAW_ARC_DEG = 20.0  # contact arc 2 alpha of the Brazilian jaws (docs/lab_tests.md, "Brazilian test")
+JAW_ARC_DEG = 60.0  # contact arc 2 alpha of the Brazilian jaws: least jaw pressure per centre tension (docs/lab_tests.md)
 BRAZILIAN_CONFIRM_STRAIN = 0.002  # a Brazilian drop must last 0.2 % more strain: splitting, not seating
 
 
@@ -95,14 +95,16 @@ def _summary(kind: str, loading: StageResult, sigma3: float, sigma2: float, samp
         strain = r["jaw_strain"] if jaws else r["wall_strain"][:, 2]
         kp, p_peak = measure.peak(force)
         d, t, arc_deg, jaw_particles = (tuple(disc) + (None, None))[:4]
-        out = {"peak_MPa": brazilian_tensile(p_peak, d, t) / 1e6, "peak_force_N": p_peak,
+        # sigma_t: the tensile stress at the disc's centre at the peak load: Hondros' for
+        # the jaws' arc, the ISRM formula (its point-load limit) for flat platens.
+        out = {"peak_MPa": brazilian_tensile(p_peak, d, t, arc_deg if jaws else None) / 1e6,
+               "peak_isrm_MPa": brazilian_tensile(p_peak, d, t) / 1e6, "peak_force_N": p_peak,
                "strain_at_peak": float(strain[kp]), "E_GPa": None, "nu": None,
                "cracks_at_peak": int(r["broken_tensile"][kp] + r["broken_shear"][kp]),
                "cracks_tensile": int(r["broken_tensile"][-1]), "cracks_shear": int(r["broken_shear"][-1]),
                "disc_D_m": d, "disc_t_m": t, "loading": "jaws" if jaws else "flat platens"}
         if jaws:
-            out.update({"jaw_arc_deg": arc_deg, "jaw_particles": jaw_particles,
-                        "peak_hondros_MPa": brazilian_tensile(p_peak, d, t, arc_deg) / 1e6})
+            out.update({"jaw_arc_deg": arc_deg, "jaw_particles": jaw_particles})
         return out
     axes = [1, 2] if kind == "biaxial" else [2]
     s1 = sig[:, axes].mean(1)

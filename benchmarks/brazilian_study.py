@@ -1,0 +1,125 @@
+"""Brazilian test diagnostics (docs/lab_tests.md, "Brazilian test"): how the loading of the
+disc sets the measured sigma_t, against a direct tension test of the same cube.
+
+    python benchmarks/brazilian_study.py arcs --particles 1000 --arcs 0 20 30 40 60 80
+    python benchmarks/brazilian_study.py tension --particles 1000
+
+``arcs``: Brazilian test of the disc carved from the cached cube with jaws of contact arc
+2 alpha (0: flat platens), paper's micro-parameters, 0.1 /s; per case the peak (ISRM
+2 P / (pi D t) and Hondros' centre stress), and where the bonds broken up to the peak lie
+(|z| / R bins along the loaded diameter: centre vs jaws). ``tension``: direct tension of
+the cube, its top and bottom layers (one mean diameter) glued to rigid grips pulled apart
+at 0.1 /s, lateral faces free; sigma_t = peak force / cross-section.
+One JSON line per case in benchmarks/results/brazilian.jsonl (done cases are skipped).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+
+import jaxdem  # noqa: F401
+from jaxdem import genesis, io
+from jaxdem.grips import make_grips
+from jaxdem.lab.protocols import run_test
+from jaxdem.params import MicroParams
+from jaxdem.run import run
+from jaxdem.timestep import critical_timestep
+
+PATH = Path(__file__).resolve().parent / "results" / "brazilian.jsonl"
+BINS = (0.0, 0.25, 0.5, 0.75, 10.0)
+
+
+def _case(key: dict, fn) -> dict:
+    rows = [json.loads(l) for l in PATH.read_text().splitlines()] if PATH.is_file() else []
+    for r in rows:
+        if all(r.get(k) == v for k, v in key.items()):
+            return r
+    t0 = time.perf_counter()
+    row = {**key, **fn(), "case_wall_s": time.perf_counter() - t0, "machine": f"{platform.machine()}, 2 cores"}
+    PATH.parent.mkdir(parents=True, exist_ok=True)
+    with PATH.open("a") as f:
+        f.write(json.dumps(row) + "\n")
+    print(json.dumps(row), flush=True)
+    return row
+
+
+def brazilian(sample, arc: float, rate: float) -> dict:
+    r = run_test("brazilian", sample, strain_rate=rate, jaw_arc_deg=arc if arc > 0 else None)
+    s, rows = r.summary, r.stages[-1].rows
+    force = rows["jaw_force_N"] if "jaw_force_N" in rows else rows["force_N"][:, 2]
+    kp = int(np.argmax(force))
+    h = r.state.bonds.history
+    step, pos = np.asarray(h.break_step), np.asarray(h.break_position)
+    c = 0.5 * (sample.box_lo + sample.box_hi)
+    pre = (step >= 0) & (step <= rows["step"][kp])
+    z = np.abs(pos[pre, 2] - c[2]) / (s["disc_D_m"] / 2)
+    x = np.abs(pos[pre, 0] - c[0]) / (s["disc_D_m"] / 2)
+    return {"tensile_MPa": s["peak_MPa"], "isrm_MPa": s.get("peak_isrm_MPa", s["peak_MPa"]),
+            "peak_force_N": s["peak_force_N"], "strain_at_peak": s["strain_at_peak"],
+            "jaw_particles": s.get("jaw_particles"), "disc_particles": s["particles"],
+            "cracks_to_peak_by_z": np.histogram(z, BINS)[0].tolist(),
+            "cracks_to_peak_off_diameter": int(np.sum(x >= 0.3)),
+            "cracks_tensile": s["cracks_tensile"], "cracks_shear": s["cracks_shear"], "steps": s["steps"],
+            "wall_s": s["wall_s"], "loading_ended_by": s["loading_ended_by"]}
+
+
+def direct_tension(sample, rate: float, params: MicroParams = MicroParams()) -> dict:
+    state = genesis.to_state(sample, params, jnp.float64)
+    dt = 0.8 * critical_timestep(state, params.model(1.0, jnp.float64))
+    model = params.model(dt, jnp.float64)
+    lo, hi, z, r = sample.box_lo, sample.box_hi, sample.pos[:, 2], sample.radius
+    d = 2 * float(r.mean())
+    member = np.where(z - r < lo[2] + d, 0, np.where(z + r > hi[2] - d, 1, -1))
+    length, area = float(hi[2] - lo[2]), float((hi[0] - lo[0]) * (hi[1] - lo[1]))
+    v = rate * length / 2
+    state = state.replace(grips=make_grips(member, np.asarray(state.particles.mass),
+                                           velocity=[[0, 0, -v], [0, 0, v]]),
+                          walls=state.walls.replace(active=jnp.zeros(6, bool)))
+    rec = []
+
+    def cb(s, h):
+        f = np.asarray(s.grips.force)[:, 2]
+        u = np.asarray(s.grips.displacement)[:, 2]
+        rec.append(((u[1] - u[0]) / length, 0.5 * (f[0] - f[1]) / area,
+                    int(h["broken_tensile"][-1] + h["broken_shear"][-1])))
+        peak = max(q[1] for q in rec)
+        return rec[-1][0] > 0.01 or (peak > 1e4 and rec[-1][1] < 0.5 * peak)
+
+    t0 = time.perf_counter()
+    every = int(max(10, min(2000, 0.01 / (rate * dt) / 200)))
+    run(state, model, 10**6, record_every=every, chunk_records=1, callback=cb)
+    a = np.asarray(rec)
+    k = int(np.argmax(a[:, 1]))
+    return {"tensile_MPa": a[k, 1] / 1e6, "strain_at_peak": a[k, 0], "cracks_at_peak": int(a[k, 2]),
+            "E_tension_GPa": float(np.polyfit(a[: max(k // 2, 2), 0], a[: max(k // 2, 2), 1], 1)[0] / 1e9),
+            "wall_s": time.perf_counter() - t0}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("study", choices=["arcs", "tension"])
+    ap.add_argument("--particles", type=int, nargs="+", default=[1000])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--arcs", type=float, nargs="+", default=[0, 20, 30, 40, 60, 80])
+    ap.add_argument("--rate", type=float, default=0.1)
+    args = ap.parse_args()
+    for n in args.particles:
+        for seed in args.seeds:
+            sample = io.cached_sample(n, seed)
+            if args.study == "tension":
+                _case({"test": "direct_tension", "particles": n, "seed": seed, "rate": args.rate},
+                      lambda: direct_tension(sample, args.rate))
+            else:
+                for arc in args.arcs:
+                    _case({"test": "brazilian", "particles": n, "seed": seed, "rate": args.rate, "arc_deg": arc},
+                          lambda arc=arc: brazilian(sample, arc, args.rate))
+
+
+if __name__ == "__main__":
+    main()
