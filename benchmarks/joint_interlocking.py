@@ -31,6 +31,8 @@ def main(argv=None):
     ap.add_argument("--normal", type=float, default=1.0, help="normal stress, MPa")
     ap.add_argument("--dmins", type=float, default=3.2, help="shear displacement in D_min")
     ap.add_argument("--rate", type=float, default=1e3 * jt.DEFAULT_SHEAR_RATE, help="shear velocity, mm/s")
+    ap.add_argument("--grip-gap", type=float, default=1.5,
+                    help="grips: particles farther than this x R_max from the joint (small: rigid halves)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "joint_interlocking.jsonl"))
     ap.add_argument("--figure", default=str(ROOT / "docs" / "figures" / "joint_interlocking.png"))
@@ -44,7 +46,8 @@ def main(argv=None):
         lines = []
         for jsc in (True, False):
             r = jt.direct_shear(cyl, MicroParams(), a.normal, shear_displacement_m=a.dmins * d_min,
-                                shear_rate_m_per_s=a.rate / 1e3, joint_sides_checking=jsc, progress=True)
+                                shear_rate_m_per_s=a.rate / 1e3, joint_sides_checking=jsc, grip_gap=a.grip_gap,
+                                progress=True)
             sh = r.rows["shear"]
             keep = np.unique(np.linspace(0, len(sh["step"]) - 1, 400).astype(int))
             rec = {"benchmark": "joint_interlocking", "summary": r.summary,
@@ -57,10 +60,10 @@ def main(argv=None):
         out.parent.mkdir(parents=True, exist_ok=True)
         with out.open("a") as f:
             f.write("\n".join(lines) + "\n")
-    plot(out, Path(a.figure))
+    plot(out, Path(a.figure), a.normal)
 
 
-def plot(results: Path, figure: Path):
+def plot(results: Path, figure: Path, normal_MPa: float | None = None):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -68,15 +71,18 @@ def plot(results: Path, figure: Path):
 
     recs = [json.loads(ln) for ln in results.read_text().splitlines() if ln.strip()]
     latest = {}
-    for r in recs:  # the last run of each (JSC, sample) pair
+    for r in recs:  # the last run of each (JSC, sample) pair at the chosen normal stress
         s = r["summary"]
-        latest[(s["joint_sides_checking"], s["particles"], s["normal_MPa"])] = r
+        if normal_MPa is not None and abs(s["normal_MPa"] - normal_MPa) > 1e-9:
+            continue
+        latest[(s["joint_sides_checking"], s["particles"], s["normal_MPa"], s["grip_gap_R_max"])] = r
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8))
-    for (jsc, n, sn), r in sorted(latest.items(), key=lambda kv: (kv[0][1], not kv[0][0])):
+    for (jsc, n, sn, gap), r in sorted(latest.items(), key=lambda kv: (kv[0][1], -kv[0][3], not kv[0][0])):
         c = r["curve"]
         d = r["summary"]["d_min_mm"]
         u = np.asarray(c["shear_displacement_m"]) * 1e3 / d
-        lab = f"{'with' if jsc else 'without'} JSC (N = {n}, $\\sigma_n$ = {sn:g} MPa)"
+        halves = "rigid halves" if gap < 1 else f"grips {gap:g} R$_{{max}}$ from joint"
+        lab = f"{'with' if jsc else 'without'} JSC ({halves}, N = {n}, $\\sigma_n$ = {sn:g} MPa)"
         a.plot(u, np.asarray(c["shear_stress_Pa"]) / 1e6, label=lab)
         b.plot(u, np.asarray(c["normal_displacement_m"]) * 1e3, label=lab)
     a.set(xlabel="shear displacement / $D_{min}$", ylabel="shear stress (MPa)", title="direct shear, smooth joint")

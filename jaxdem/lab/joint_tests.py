@@ -348,12 +348,15 @@ def fit_friction(normal_MPa, peak_MPa) -> dict:
 
 
 DEFAULT_NORMAL_RATE = 0.1    # 1/s axial strain rate of the platens (the lab tests' default)
-DEFAULT_NORMAL_MAX_MPA = 3.0  # loading stops here: about half the paper's UCS (5.8 MPa), below cracking
+DEFAULT_NORMAL_MAX_MPA = 2.0  # loading stops here (or where the intact cylinder fails, if below)
 
 
-def _platen_loading(state, model, sample, rate, max_stress, area, stage, rf, prog, max_steps, record_every):
+def _platen_loading(state, model, rate, max_stress, area, stage, rf, prog, max_steps, record_every,
+                    strain_limit: float = 0.02):
     """Close the z platens at ``rate`` (1/s), lateral faces free, until the axial stress
-    (mean z wall force / ``area``) reaches ``max_stress`` (Pa). Returns (state, rows)."""
+    (mean z wall force / ``area``) reaches ``max_stress`` (Pa), the rock fails (stress
+    back below 80 % of its maximum) or the axial strain passes ``strain_limit``.
+    Returns (state, rows, ended_by)."""
     from jaxdem.lab.stages import Equilibrium, Stage, WallMode, apply_stage_walls
     from jaxdem.run import run
 
@@ -361,26 +364,36 @@ def _platen_loading(state, model, sample, rate, max_stress, area, stage, rf, pro
     state = apply_stage_walls(state, Stage(stage, (F, F, V), strain_rate=(0, 0, rate), end=Equilibrium(),
                                            reset_strain=True))
     w0 = np.asarray(state.walls.position)
+    length = float(w0[5] - w0[4])
     r = _Rows(rf, stage)
+    info = {"max": 0.0, "ended_by": "max_steps"}
 
     def callback(s, h):
         w = np.asarray(s.walls.position)
         f = np.asarray(s.walls.force)
         sig = 0.5 * (f[4] + f[5]) / area
+        delta = float(length - (w[5] - w[4]))
         row = {"step": int(h["step"][-1]), "time_s": float(h["time"][-1]), "axial_stress_Pa": float(sig),
-               "axial_displacement_m": float((w0[5] - w0[4]) - (w[5] - w[4])),
+               "axial_displacement_m": delta,
                "broken_tensile": int(h["broken_tensile"][-1]), "broken_shear": int(h["broken_shear"][-1]),
                "unbalanced_ratio": float(np.median(h["unbalanced_ratio"]))}
         r.add(row)
+        info["max"] = max(info["max"], sig)
         prog.update(stage, row["step"], min(1.0, max(sig, 0.0) / max_stress))
-        return sig >= max_stress
+        # Failure counts only past the seating noise (a quarter of the top stress).
+        failed = info["max"] > 0.25 * max_stress and sig < 0.8 * info["max"]
+        for why, hit in (("max_stress", sig >= max_stress), ("failure", failed),
+                         ("strain_limit", delta / length > strain_limit)):
+            if hit:
+                info["ended_by"] = why
+                return True
+        return False
 
     state, _ = run(state, model, max_steps, record_every=record_every, chunk_records=1, callback=callback)
     rows = r.arrays()
-    if rows["axial_stress_Pa"].size == 0 or rows["axial_stress_Pa"].max() < max_stress:
-        raise RuntimeError(f"joint normal test ({stage}): the axial stress did not reach {max_stress / 1e6} MPa "
-                           f"in {max_steps} steps")
-    return state, rows
+    if rows.get("axial_stress_Pa", np.zeros(0)).size < 3:
+        raise RuntimeError(f"joint normal test ({stage}): fewer than 3 rows recorded")
+    return state, rows, info["ended_by"]
 
 
 def closure_curve(intact: dict, jointed: dict, n: int = 200) -> tuple[np.ndarray, np.ndarray]:
@@ -438,8 +451,8 @@ def joint_normal(
     progress: bool = False,
 ) -> JointTestResult:
     """Joint normal stiffness test on a cylinder (axis z): platen loading to
-    ``max_stress_MPa`` of the intact cylinder and of the same cylinder with the
-    mid-height joint; closure(sigma) from ``closure_curve``; B from ``fit_B`` over
+    ``max_stress_MPa`` (or its failure) of the intact cylinder, then of the same cylinder
+    with the mid-height joint up to the stress the intact one reached; closure(sigma) from ``closure_curve``; B from ``fit_B`` over
     ``fit_range`` (fractions of the top stress reached by both). Stresses on the nominal
     area pi D^2 / 4. The same timestep runs both (the smaller of the two safe ones)."""
     from jaxdem.lab.protocols import _ResultFile
@@ -470,8 +483,10 @@ def joint_normal(
                                 "joint_sides_checking": bool(joint_sides_checking), "area_m2": area,
                                 "area": "nominal pi D^2 / 4"})
     prog = Progress(progress)
-    _, ri = _platen_loading(intact, model, sample, rate, top, area, "intact", rf, prog, max_steps, record_every)
-    sj, rj = _platen_loading(jointed, model, sample, rate, top, area, "jointed", rf, prog, max_steps, record_every)
+    _, ri, end_i = _platen_loading(intact, model, rate, top, area, "intact", rf, prog, max_steps, record_every)
+    # The jointed run goes up to what the intact cylinder reached (it may fail first).
+    top_j = min(top, float(np.max(ri["axial_stress_Pa"])))
+    _, rj, end_j = _platen_loading(jointed, model, rate, top_j, area, "jointed", rf, prog, max_steps, record_every)
     prog.close()
     sigma, closure = closure_curve(ri, rj)
     closure = closure - closure[0]
@@ -485,6 +500,7 @@ def joint_normal(
         "particles": sample.n_particles, "diameter_mm": 1e3 * diameter, "height_mm": 1e3 * float(hi[2] - lo[2]),
         "d_min_mm": 2e3 * float(np.min(sample.radius)), "area": "nominal pi D^2 / 4",
         "closure_definition": "platen displacement jointed minus intact at equal axial stress, from the first grid stress",
+        "intact_ended_by": end_i, "jointed_ended_by": end_j,
         "cracks_intact": int(ri["broken_tensile"][-1] + ri["broken_shear"][-1]),
         "cracks_jointed": int(rj["broken_tensile"][-1] + rj["broken_shear"][-1]),
         "strain_rate_per_s": rate, "dt_s": dt, "steps": int(ri["step"][-1] + rj["step"][-1]),
