@@ -411,24 +411,32 @@ def test_critical_timestep_uses_the_joint_stiffness():
 
 
 def test_momentum_is_conserved_with_joints_and_no_walls():
-    """The jointed sample (two sets, 6 planes) without walls or damping, random velocities:
-    joint, rock and bond forces are pairwise opposite, so total momentum is constant to
-    roundoff over 300 steps while particles slide across the joints."""
+    """The jointed sample without walls or damping, random velocities: joint, rock and
+    bond forces are pairwise opposite, so total momentum is constant to roundoff over 400
+    steps while particles cross and slide on the joint. (Two particles are one-member,
+    force-controlled, load-free grips: free bodies that do not rotate; this keeps the
+    state's layout that of the direct shear tests, so nothing recompiles.)"""
     s = sample()
     params = MicroParams(damping=0.0)
-    st = no_walls(genesis.to_state(s, params, joint_sets=parse_system("030/45+075/30", 0.042, 3)))
-    rng = np.random.default_rng(1)
+    st = no_walls(genesis.to_state(s, params, joint_sets=[PLANE]))
+    member = np.full(s.n_particles, -1)
+    member[[0, 1]] = [0, 1]
     m = np.asarray(st.particles.mass)
+    rng = np.random.default_rng(1)
     v = rng.normal(size=(s.n_particles, 3)) * 0.05  # m/s
-    st = st.replace(particles=st.particles.replace(vel=jnp.asarray(v)))
+    st = st.replace(particles=st.particles.replace(vel=jnp.asarray(v)),
+                    grips=grips.make_grips(member, m, velocity=v[:2], prescribed=False))
     model = params.model(0.5 * critical_timestep(st, params.model(1.0)))
     p0 = (m[:, None] * v).sum(0)
-    end = advance(st, model, 300)
+    end, acting = st, []
+    for _ in range(10):
+        end = advance(end, model, 40)
+        acting.append(int(np.sum(np.asarray(end.joints.history.orientation) != 0)))
     p1 = (m[:, None] * np.asarray(end.particles.vel)).sum(0)
+    np.testing.assert_allclose(np.asarray(end.particles.vel)[:2], np.asarray(end.grips.velocity), rtol=0, atol=0)
     scale = np.sum(m * np.linalg.norm(v, axis=1))
     np.testing.assert_allclose(p1, p0, atol=1e-12 * scale)
-    h = end.joints.history
-    assert int(np.sum(np.asarray(h.orientation) != 0)) > 20  # joint contacts did act
+    assert acting[0] > 20  # joint contacts acted (the unconfined sample then springs apart)
     assert float(np.abs(np.asarray(end.particles.vel) - v).max()) > 1e-3  # forces did act
 
 
