@@ -162,11 +162,11 @@ def test_joint_closure_under_normal_load_follows_the_closed_form():
         np.testing.assert_allclose(float(state.grips.force[1, 2]), N_CONTACTS * s * AREA, rtol=1e-6)
     closures = np.array(closures)
     sig_from_c = np.array([sigma_for(c, k_n, b) for c in closures])
-    np.testing.assert_allclose(sig_from_c, sigmas, rtol=1e-5)
+    np.testing.assert_allclose(sig_from_c, sigmas, rtol=1e-9)  # measured: 1.4e-11
     hi = closures > 1.0 / b
     assert hi.sum() >= 4
     slope = np.polyfit(closures[hi], np.log(np.array(sigmas)[hi]), 1)[0]
-    np.testing.assert_allclose(slope, b, rtol=1e-5)
+    np.testing.assert_allclose(slope, b, rtol=1e-9)
 
 
 # ----------------------------------------------------------------------------- direct shear of the sample
