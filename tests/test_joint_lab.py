@@ -81,9 +81,10 @@ def test_direct_shear_follows_coulomb_on_the_joint(sheared):
     sh = r0.rows["shear"]
     late = sh["shear_displacement_m"] > 0.5e-3  # every contact slips by then (K_s ~ 0.5 GPa/m)
     ratio = sh["shear_force_N"][late] / sh["normal_force_N"][late]
-    # mu_J = 0.5; measured 0.500 +- 0.002 (contacts renewing as the blocks slide).
+    # mu_J = 0.5; measured median 0.5000 (rows 0.488-0.506: contacts renew as the halves slide).
     assert np.median(ratio) == pytest.approx(0.5, abs=0.01)
-    assert r0.summary["peak_ratio"] == pytest.approx(0.5, abs=0.025)
+    # The peak is the largest row, start-of-shear noise included (measured 0.520).
+    assert r0.summary["peak_ratio"] == pytest.approx(0.5, abs=0.05)
     assert abs(r0.summary["normal_MPa"] - np.mean(sh["normal_stress_Pa"][late]) / 1e6) < 0.01 * 0.2
     with h5py.File(r0.path) as f:  # the result file is complete and holds the rows
         assert f.attrs["complete"] and "shear_stress_Pa" in f["stages/shear"]
@@ -96,8 +97,8 @@ def test_dilation_angle_lifts_the_upper_block_by_tan_psi(sheared):
         sh = r.rows["shear"]
         late = sh["shear_displacement_m"] > 0.5e-3
         return np.polyfit(sh["shear_displacement_m"][late], sh["normal_displacement_m"][late], 1)[0]
-    # psi = 0: no dilation beyond the contacts' renewal (measured slope ~ -0.00); psi = 10 deg:
-    # tan(psi) = 0.176 per unit slip, less what the renewing contacts take.
+    # psi = 0: no dilation beyond the contacts' renewal (measured slope -0.003); psi = 10 deg:
+    # tan(psi) = 0.176 per unit slip, less what the renewing contacts take (measured 0.157).
     assert abs(rate(r0)) < 0.03
     assert rate(r10) == pytest.approx(math.tan(math.radians(10.0)), rel=0.25)
 
@@ -105,11 +106,13 @@ def test_dilation_angle_lifts_the_upper_block_by_tan_psi(sheared):
 # --- joint normal stiffness (simulation) ----------------------------------------------
 
 def test_joint_normal_gives_log_linear_closure(cylinder):
-    r = jt.joint_normal(cylinder, MicroParams(), max_stress_MPa=1.0, strain_rate=0.5)
+    # 50 mm high cylinder, to 0.6 MPa at 1/s (quick; the 100 mm one to 1.2 MPa at 0.2/s
+    # gives 32.5 /mm, docs/joints.md). Every joint contact follows sigma* exp(B c - 1), so
+    # the cylinder's ln(sigma)-closure slope is the contact law's B = 31 /mm (measured 30.8).
+    r = jt.joint_normal(cylinder, MicroParams(), max_stress_MPa=0.6, strain_rate=1.0)
     s = r.summary
-    # The paper's B = 31 /mm on the joint's contacts; the cylinder's B is of that magnitude.
-    assert 10 < s["B_per_mm"] < 90 and s["r2"] > 0.95
-    assert s["closure_at_top_mm"] > 0
+    assert s["B_per_mm"] == pytest.approx(31.0, rel=0.2) and s["r2"] > 0.999
+    assert s["closure_at_top_mm"] > 0 and s["intact_ended_by"] == s["jointed_ended_by"] == "max_stress"
 
 
 # --- CLI --------------------------------------------------------------------------------
