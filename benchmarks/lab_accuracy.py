@@ -111,6 +111,7 @@ def resolution(args):
                 _case(path, key, lambda fn=fn, load_s=load_s: {**fn(), "sample_s": load_s})
                 load_s = 0.0
     resolution_chart(path)
+    print(resolution_table(path))
 
 
 def resolution_chart(path: Path = RESULTS / "resolution.jsonl") -> None:
@@ -145,6 +146,65 @@ def resolution_chart(path: Path = RESULTS / "resolution.jsonl") -> None:
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(FIGS / "lab_resolution.png", dpi=110)
+
+
+def resolution_table(path: Path = RESULTS / "resolution.jsonl") -> str:
+    """Markdown table of the resolution study: per N, the median and range over seeds."""
+    rows = _done(path)
+    uni = [r for r in rows if r.get("test") == "uniaxial"]
+    bra = [r for r in rows if r.get("test") == "brazilian" and r.get("protocol") == BRAZILIAN_PROTOCOL]
+
+    def cell(rr, key, fmt):
+        v = [r[key] for r in rr if r.get(key) is not None]
+        if not v:
+            return "-"
+        m = np.median(v)
+        return f"{m:{fmt}}" if len(v) == 1 else f"{m:{fmt}} ({min(v):{fmt}}-{max(v):{fmt}})"
+
+    out = ["| N | seeds (uni/bra) | UCS, MPa | E, GPa | nu | sigma_t, MPa | UCS / sigma_t | uniaxial steps "
+           "| uniaxial wall s | Brazilian wall s | genesis s |", "|" + "---|" * 11]
+    for n in sorted({r["particles"] for r in uni + bra}):
+        u = [r for r in uni if r["particles"] == n]
+        b = [r for r in bra if r["particles"] == n]
+        ratio = "-"
+        if u and b:
+            ratio = f"{np.median([r['peak_MPa'] for r in u]) / np.median([r['tensile_MPa'] for r in b]):.2f}"
+        gen = [r["genesis"].get("genesis_wall_s") or r.get("sample_s") for r in u + b
+               if (r.get("sample_s") or 0) > 30 or (r.get("genesis") or {}).get("genesis_wall_s")]
+        out.append(f"| {n} | {len(u)}/{len(b)} | {cell(u, 'peak_MPa', '.3f')} | {cell(u, 'E_GPa', '.3f')} "
+                   f"| {cell(u, 'nu', '.3f')} | {cell(b, 'tensile_MPa', '.3f')} | {ratio} | {cell(u, 'steps', '.0f')} "
+                   f"| {cell(u, 'wall_s', '.0f')} | {cell(b, 'wall_s', '.0f')} | "
+                   f"{f'{np.median(gen):.0f}' if gen else '-'} |")
+    return "\n".join(out)
+
+
+def cost_estimate(n_target: int = 103663, path: Path = RESULTS / "resolution.jsonl") -> str:
+    """Cost of a test at ``n_target`` particles: steps from a power-law fit of the exact step
+    counts of the study (N^(1/3) expected: dt ~ R at a fixed strain rate) times the cost
+    per step from a power-law fit of benchmarks/results/engine_scaling.jsonl (quiet machine)."""
+    rows = _done(path)
+    eng = _done(RESULTS / "engine_scaling.jsonl")
+    if not eng:
+        return "no engine_scaling.jsonl"
+    ne = np.array([r["particles"] for r in eng], float)
+    ms = np.array([r["ms_per_step"] for r in eng], float)
+    big = ne >= 8000  # the large-N slope (the small sizes sit below the cache knee)
+    pe, ce = np.polyfit(np.log(ne[big]), np.log(ms[big]), 1)
+    ms_t = float(np.exp(ce) * n_target ** pe)
+    lines = [f"cost per step ~ N^{pe:.2f} (engine_scaling, N >= 8000): {ms_t:.0f} ms/step at N = {n_target}"]
+    for test in ("uniaxial", "brazilian"):
+        rr = [r for r in rows if r.get("test") == test and r.get("protocol", BRAZILIAN_PROTOCOL) == BRAZILIAN_PROTOCOL]
+        if len({r["particles"] for r in rr}) < 2:
+            continue
+        n = np.array([r["particles"] for r in rr], float)
+        st = np.array([r["steps"] for r in rr], float)
+        ps, cs = np.polyfit(np.log(n), np.log(st), 1)
+        c13 = float(np.exp(np.mean(np.log(st) - np.log(n) / 3)))
+        steps = float(np.exp(cs) * n_target ** ps)
+        lines.append(f"{test}: steps ~ N^{ps:.3f} (fit over N = {int(n.min())}-{int(n.max())}; N^(1/3) fit "
+                     f"gives {c13 * n_target ** (1 / 3):.0f}) -> {steps:.0f} steps at N = {n_target}, "
+                     f"{steps * ms_t / 1e3 / 3600:.1f} h at {ms_t:.0f} ms/step")
+    return "\n".join(lines)
 
 
 def wall_time_fit(rows: list[dict]) -> dict | None:
@@ -189,6 +249,7 @@ def numerics(args):
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("study", choices=["rate", "resolution", "numerics"])
+    ap.add_argument("--chart-only", action="store_true", help="resolution: redraw the chart and print the table")
     ap.add_argument("--particles", type=int, nargs="+", default=[1000])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--tests", nargs="+", choices=["uniaxial", "brazilian"], default=["uniaxial", "brazilian"])
@@ -196,6 +257,11 @@ def main():
     ap.add_argument("--safeties", type=float, nargs="+", default=[0.3, 0.5, 0.8, 0.95])
     args = ap.parse_args()
     FIGS.mkdir(parents=True, exist_ok=True)
+    if args.study == "resolution" and args.chart_only:
+        resolution_chart()
+        print(resolution_table())
+        print(cost_estimate())
+        return
     {"rate": rate, "resolution": resolution, "numerics": numerics}[args.study](args)
 
 
