@@ -5,7 +5,8 @@
     polyaxial:  isotropic sigma_3; x held at sigma_3 while y and z rise to sigma_2; axial
                 loading with x at sigma_3 and y at sigma_2
     biaxial:    isotropic sigma_3; x held at sigma_3, y and z loaded together
-    brazilian:  a disc between two platens, sigma_t = 2 P / (pi D t)
+    brazilian:  a disc between two rigid jaws fitted to it (contact arc 2 alpha = 60 deg);
+                sigma_t = Hondros' centre stress 2 P / (pi D t) (sin 2a - a) / sin a
 
 Strains are compression positive and measured from the start of the loading stage: the
 axial strain from the platens, lateral strains from servo walls or, on free faces, from
@@ -185,11 +186,11 @@ def disc_sample(sample: Sample, diameter: float | None = None, thickness: float 
     ~78 % of its particles; ISRM suggests t/D ~ 0.5, reachable with ``thickness``).
     ``flat_angle_deg`` = 2 alpha flattens the disc where the platens bear on it (a
     flattened Brazilian disc; flats of 20 deg change 2 P / (pi D t) by about 4 %, left
-    uncorrected). Known limit: on coarse samples (13 particles across at N = 1000) the
-    disc is crushed at its few contact particles instead of splitting, and sigma_t comes
-    out far too low (measured 0.1 MPa against the paper's 1.35 MPa, flats of 20-40 deg
-    did not help); see docs/lab_tests.md. The platens (z walls) are placed touching the
-    top and bottom particles."""
+    uncorrected). ``run_test`` loads the disc with jaws fitted to it (``jaw_members``):
+    flat platens on the rough carved surface bear on its one or two highest particles,
+    the disc rolls on them and is crushed there instead of splitting (measured 0.02-0.2
+    MPa on 300-3,000 particles; docs/lab_tests.md, "Brazilian test"). The bounding box
+    is set to touch the top and bottom particles."""
     lo, hi = np.asarray(sample.box_lo), np.asarray(sample.box_hi)
     c = 0.5 * (lo + hi)
     d = float(hi[0] - lo[0]) if diameter is None else float(diameter)
