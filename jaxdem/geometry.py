@@ -40,6 +40,9 @@ class PairGeometry:
       du:            (P, 3) m      relative displacement increment of the contact point (j minus i)
       dtheta:        (P, 3) rad    relative rotation increment (j minus i)
       frame_twist:   (P,) rad      frame spin about normal over the step (optional, None = 0)
+      arm:           (P,) m        sphere-sphere pairs: contact point = x_i + arm * normal, so the
+                                   lever arms are arm n (from i) and (arm - distance) n (from j)
+                                   (optional, None: levers from ``contact_point``)
     """
 
     i: jnp.ndarray
@@ -54,6 +57,7 @@ class PairGeometry:
     du: jnp.ndarray
     dtheta: jnp.ndarray
     frame_twist: jnp.ndarray | None = None
+    arm: jnp.ndarray | None = None
 
 
 def safe_norm(v: jnp.ndarray, axis: int = -1, eps: float = 1e-30) -> jnp.ndarray:
@@ -82,7 +86,8 @@ def of_pairs(pos, vel, omega, radius, i, j, valid, dt) -> PairGeometry:
     ri, rj = radius[i], radius[j]
     overlap = jnp.where(valid, ri + rj - dist, -1.0)
     # Contact point: middle of the overlap region, on the line of centres.
-    cp = pos[i] + (ri - 0.5 * jnp.maximum(overlap, 0.0))[:, None] * normal
+    arm = ri - 0.5 * jnp.maximum(overlap, 0.0)
+    cp = pos[i] + arm[:, None] * normal
     vc_i = vel[i] + jnp.cross(omega[i], cp - pos[i])
     vc_j = vel[j] + jnp.cross(omega[j], cp - pos[j])
     du = (vc_j - vc_i) * dt
@@ -92,5 +97,5 @@ def of_pairs(pos, vel, omega, radius, i, j, valid, dt) -> PairGeometry:
         i=i, j=j, valid=valid, normal=normal, distance=dist, overlap=overlap,
         contact_point=cp, r_min=jnp.minimum(ri, rj), length=ri + rj,
         du=jnp.where(valid[:, None], du, 0.0), dtheta=jnp.where(valid[:, None], dtheta, 0.0),
-        frame_twist=jnp.where(valid, twist, 0.0),
+        frame_twist=jnp.where(valid, twist, 0.0), arm=arm,
     )

@@ -135,11 +135,15 @@ def accumulate(n: int, pairs: list[tuple[PairGeometry, PairForces]], pos: jnp.nd
     """
     idx, rows = [], []
     for g, f in pairs:
-        lever_j = g.contact_point - pos[g.j]
-        lever_i = g.contact_point - pos[g.i]
+        if g.arm is not None:  # c on the line of centres: one cross product, no position gathers
+            nxf = jnp.cross(g.normal, f.force)
+            torque_j, torque_i = (g.arm - g.distance)[:, None] * nxf, g.arm[:, None] * nxf
+        else:
+            torque_j = jnp.cross(g.contact_point - pos[g.j], f.force)
+            torque_i = jnp.cross(g.contact_point - pos[g.i], f.force)
         idx += [g.j, g.i]
-        rows += [jnp.concatenate([f.force, f.moment + jnp.cross(lever_j, f.force)], axis=1),
-                 jnp.concatenate([-f.force, -f.moment - jnp.cross(lever_i, f.force)], axis=1)]
+        rows += [jnp.concatenate([f.force, f.moment + torque_j], axis=1),
+                 jnp.concatenate([-f.force, -f.moment - torque_i], axis=1)]
     # One scatter of (force, moment) rows: XLA's CPU scatter costs per row, not per column.
     out = jax.ops.segment_sum(jnp.concatenate(rows), jnp.concatenate(idx), num_segments=n)
     return out[:, :3], out[:, 3:]
