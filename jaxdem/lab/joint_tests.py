@@ -468,9 +468,18 @@ def joint_normal(
     lo, hi = np.asarray(sample.box_lo), np.asarray(sample.box_hi)
     diameter = float(sample.report.get("cylinder_diameter_m", hi[0] - lo[0]))
     area = math.pi * diameter**2 / 4
-    intact = genesis.to_state(sample, params, dtype)
+    from jaxdem import joints as joints_mod
+
     jointed = genesis.to_state(sample, params, dtype, joint_sets=[mid_joint(sample)],
                                joint_sides_checking=joint_sides_checking)
+    # The intact run carries one joint plane far above the sample: no pair crosses it, no
+    # bond is removed (the physics of the intact cylinder), and both runs share one
+    # compiled step (same pytree, same shapes).
+    far = np.array([[0.0, 0.0, float(hi[2]) + 10.0 * float(hi[2] - lo[2])]])
+    intact, removed = joints_mod.install(genesis.to_state(sample, params, dtype),
+                                         (np.array([[0.0, 0.0, 1.0]]), far), checking=joint_sides_checking)
+    if removed:
+        raise RuntimeError(f"joint normal test: the far plane removed {removed} bonds (sample outside its box?)")
     dt = dt_safety * min(critical_timestep(s, params.model(1.0, dtype)) for s in (intact, jointed))
     model = params.model(dt, dtype)
     if record_every is None:  # ~300 rows to the top stress (the rock's E ~ 1 GPa)
