@@ -3,6 +3,7 @@ disc sets the measured sigma_t, against a direct tension test of the same cube.
 
     python benchmarks/brazilian_study.py arcs --particles 1000 --arcs 0 20 30 40 60 80
     python benchmarks/brazilian_study.py tension --particles 1000
+    python benchmarks/brazilian_study.py table
 
 ``arcs``: Brazilian test of the disc carved from the cached cube with jaws of contact arc
 2 alpha (0: flat platens), paper's micro-parameters, 0.1 /s; per case the peak (ISRM
@@ -101,14 +102,37 @@ def direct_tension(sample, rate: float, params: MicroParams = MicroParams()) -> 
             "wall_s": time.perf_counter() - t0}
 
 
+def table() -> str:
+    """Markdown table of the measured cases (jaw pressure p = P / (D t sin alpha) =
+    sigma_ISRM pi / (2 sin alpha))."""
+    rows = [json.loads(l) for l in PATH.read_text().splitlines()] if PATH.is_file() else []
+    out = ["| N | seed | 2 alpha, deg | jaw particles | P, kN | ISRM 2P/(pi D t), MPa | sigma_t (Hondros), MPa "
+           "| jaw pressure at peak, MPa | bonds broken to the peak, by abs(z)/R: <0.25, 0.25-0.5, 0.5-0.75, >0.75 "
+           "| strain at peak, % |", "|" + "---|" * 10]
+    for r in sorted((r for r in rows if r["test"] == "brazilian"), key=lambda r: (r["particles"], r["arc_deg"])):
+        a = np.radians(r["arc_deg"]) / 2
+        p = f"{r['isrm_MPa'] * np.pi / (2 * np.sin(a)):.2f}" if a > 0 else "-"
+        out.append(f"| {r['particles']} | {r['seed']} | {r['arc_deg']:g}{' (flat platens)' if a == 0 else ''} "
+                   f"| {r['jaw_particles'] or '-'} | {r['peak_force_N'] / 1e3:.1f} | {r['isrm_MPa']:.3f} "
+                   f"| {r['tensile_MPa']:.3f} | {p} | {', '.join(map(str, r['cracks_to_peak_by_z']))} "
+                   f"| {100 * r['strain_at_peak']:.2f} |")
+    for r in (r for r in rows if r["test"] == "direct_tension"):
+        out.append(f"| {r['particles']} | {r['seed']} | direct tension | - | - | - | {r['tensile_MPa']:.3f} | - | - "
+                   f"| {100 * r['strain_at_peak']:.2f} |")
+    return "\n".join(out)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("study", choices=["arcs", "tension"])
+    ap.add_argument("study", choices=["arcs", "tension", "table"])
     ap.add_argument("--particles", type=int, nargs="+", default=[1000])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--arcs", type=float, nargs="+", default=[0, 20, 30, 40, 60, 80])
     ap.add_argument("--rate", type=float, default=0.1)
     args = ap.parse_args()
+    if args.study == "table":
+        print(table())
+        return
     for n in args.particles:
         for seed in args.seeds:
             sample = io.cached_sample(n, seed)

@@ -104,6 +104,9 @@ def test_small_disc_splits_along_the_loaded_diameter(sample):
     rows = r.stages[-1].rows
     f, e = rows["jaw_force_N"], rows["jaw_strain"]
     assert s["loading_ended_by"] == "criterion" and e[-1] < 0.03
+    # The jaws' load fills the z columns that plots and result files read.
+    assert np.array_equal(rows["force_N"][:, 2], f) and np.array_equal(rows["wall_strain"][:, 2], e)
+    assert np.allclose(rows["stress_Pa"][:, 2], 2 * f / (np.pi * s["disc_D_m"] * s["disc_t_m"]), rtol=1e-12)
     kp = int(np.argmax(f))
     d, t = s["disc_D_m"], s["disc_t_m"]
     assert s["peak_force_N"] == f[kp]

@@ -65,7 +65,8 @@ class Jaws:
     """The load of a stage taken from two rigid grips (``state.grips``; 0: bottom, 1:
     top) closing along z instead of from the walls: force P = mean of their z reactions
     (N), strain = their closure / ``length_m``, stress = ``stress_per_N`` x P (Pa per N;
-    2 / (pi D t) for a Brazilian disc). Rows then add ``jaw_force_N`` and ``jaw_strain``."""
+    2 / (pi D t) for a Brazilian disc). Rows then add ``jaw_force_N`` and ``jaw_strain``
+    and carry these in the z components of ``force_N``, ``stress_Pa`` and ``wall_strain``."""
 
     length_m: float
     stress_per_N: float
@@ -209,6 +210,14 @@ def run_stage(
             u = np.asarray(s.grips.displacement)[:, 2]
             new["jaw_force_N"] = float(0.5 * (f[1] - f[0]))  # the disc pushes the top jaw up, the bottom down
             new["jaw_strain"] = float((u[0] - u[1]) / stage.jaws.length_m)
+            # The jaws are the z "platens": their load and closure fill the z columns (the z
+            # walls are free), so stress-strain plots and files show the loading curve.
+            new["stress_Pa"] = np.array(sig, float)
+            new["stress_Pa"][2] = stage.jaws.stress_per_N * new["jaw_force_N"]
+            new["force_N"] = np.array(new["force_N"], float)
+            new["force_N"][2] = new["jaw_force_N"]
+            new["wall_strain"] = np.array(wall_strain, float)
+            new["wall_strain"][2] = new["jaw_strain"]
         for k, v in new.items():
             rows[k].append(v)
         if on_rows is not None:
