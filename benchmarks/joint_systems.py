@@ -23,50 +23,9 @@ ROOT = Path(__file__).resolve().parents[1]
 SPACING_M, COUNT = 0.042, 3
 SYSTEMS = ["030/15", "030/30", "030/45"] + [f"030/{a}+075/{b}" for a in (15, 30, 45) for b in (15, 30, 45)]
 
-# The 8 corners of the unit cube and its 12 edges (as criteria.joints.clipped_area).
-_CORNERS = np.array([[i & 1, (i >> 1) & 1, (i >> 2) & 1] for i in range(8)], float)
-_EDGES = np.array([(i, i | b) for i in range(8) for b in (1, 2, 4) if not i & b])
-
-
-def clipped_polygon(normal, point, lo, hi) -> np.ndarray:
-    """Vertices (V, 3) m, in order around the polygon, of the plane (unit ``normal``
-    through ``point``) inside the box [lo, hi]; (0, 3) if it misses the box. The same
-    construction as ``criteria.joints.clipped_area`` (corners on the plane, strict edge
-    crossings, ordered by angle about the centroid), which it is checked against."""
-    n = np.asarray(normal, float)
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    corners = lo + _CORNERS * (hi - lo)
-    f = corners @ n - np.dot(point, n)
-    eps = 1e-12 * np.linalg.norm(hi - lo)
-    on = np.abs(f) <= eps
-    pts = [corners[on]]
-    fa, fb = f[_EDGES[:, 0]], f[_EDGES[:, 1]]
-    cross = (fa * fb < 0) & ~on[_EDGES[:, 0]] & ~on[_EDGES[:, 1]]
-    a, b = corners[_EDGES[cross, 0]], corners[_EDGES[cross, 1]]
-    t = (fa[cross] / (fa[cross] - fb[cross]))[:, None]
-    pts.append(a + t * (b - a))
-    pts = np.concatenate(pts)
-    if len(pts) < 3:
-        return np.zeros((0, 3))
-    c = pts.mean(0)
-    u = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
-    u /= np.linalg.norm(u)
-    v = np.cross(n, u)
-    rel = pts - c
-    return pts[np.argsort(np.arctan2(rel @ v, rel @ u))]
-
-
-def polygon_area(vertices, normal) -> float:
-    if len(vertices) < 3:
-        return 0.0
-    rel = vertices - vertices.mean(0)
-    return 0.5 * abs(float(np.sum(np.cross(rel, np.roll(rel, -1, 0)) @ np.asarray(normal))))
-
-
 def system_data(sample, label: str) -> dict:
     """Insert ``label`` through the engine; planes, per-particle block index and counts."""
-    import jax
-    from criteria.joints import clipped_area, parse_system
+    from criteria.joints import clipped_polygon, joint_areas, parse_system
     from jaxdem import genesis
     from jaxdem.params import MicroParams
 
@@ -79,11 +38,7 @@ def system_data(sample, label: str) -> dict:
 
     points = np.asarray(planes_for(sets, sample.box_lo, sample.box_hi)[1])
     polys = [clipped_polygon(n, p, sample.box_lo, sample.box_hi) for n, p in zip(normals, points)]
-    areas = np.asarray(jax.vmap(clipped_area, in_axes=(0, 0, None, None))(
-        normals, points, np.asarray(sample.box_lo), np.asarray(sample.box_hi)))
-    mine = np.array([polygon_area(q, n) for q, n in zip(polys, normals)])
-    if not np.allclose(mine, areas, rtol=1e-9, atol=1e-12):
-        raise RuntimeError(f"{label}: polygon areas {mine} differ from criteria.joints.clipped_area {areas}")
+    areas = np.concatenate([np.asarray(joint_areas(js, sample.box_lo, sample.box_hi)) for js in sets])
     sizes = np.bincount(block.ravel())
     return {
         "label": label, "planes": len(normals), "polygons": polys, "block": block.ravel(),

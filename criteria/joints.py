@@ -13,6 +13,7 @@ import re
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 __all__ = [
     "JointSet",
@@ -134,14 +135,10 @@ _EDGES = jnp.array([(i, i | b) for i in range(8) for b in (1, 2, 4) if not i & b
 
 
 @jax.jit
-def clipped_area(normal, point, lo, hi) -> jax.Array:
-    """Exact area (m^2) of the plane through ``point`` with unit ``normal`` inside the box [lo, hi].
-
-    The clipped polygon's vertices are the box corners on the plane and the strict
-    crossings of box edges; they are ordered by angle about their centroid and the
-    shoelace formula gives the area. Shapes: normal, point, lo, hi (3,); returns ().
-    Vectorise with ``jax.vmap``.
-    """
+def _clipped_ring(normal, point, lo, hi):
+    """The plane's polygon inside the box as a fixed-size ring: (vertices (20, 3) m relative
+    to the centroid, ordered by angle, invalid entries replaced by the first vertex;
+    valid (20,) bool in ring order; centroid (3,) m; number of vertices ())."""
     normal = jnp.asarray(normal, dtype=float)
     corners = lo + _CORNERS * (hi - lo)
     f = corners @ normal - jnp.dot(point, normal)
@@ -167,6 +164,30 @@ def clipped_area(normal, point, lo, hi) -> jax.Array:
     # Invalid entries sort last; replacing them by the first vertex closes the polygon
     # with zero-area segments.
     ring = jnp.where(valid[order][:, None], ring, ring[0])
+    return ring, valid[order], centroid, nvalid
+
+
+def clipped_polygon(normal, point, lo, hi) -> np.ndarray:
+    """Vertices (V, 3) m, in order around it, of the plane through ``point`` with unit
+    ``normal`` inside the box [lo, hi]; shape (0, 3) when it misses the box. For drawing;
+    ``clipped_area`` uses the same construction."""
+    lo, hi = _box(lo, hi)
+    ring, valid, centroid, nvalid = _clipped_ring(normal, jnp.asarray(point, float), lo, hi)
+    if int(nvalid) < 3:
+        return np.zeros((0, 3))
+    return np.asarray(ring)[np.asarray(valid)] + np.asarray(centroid)
+
+
+def clipped_area(normal, point, lo, hi) -> jax.Array:
+    """Exact area (m^2) of the plane through ``point`` with unit ``normal`` inside the box [lo, hi].
+
+    The clipped polygon's vertices are the box corners on the plane and the strict
+    crossings of box edges; they are ordered by angle about their centroid and the
+    shoelace formula gives the area. Shapes: normal, point, lo, hi (3,); returns ().
+    Vectorise with ``jax.vmap``.
+    """
+    normal = jnp.asarray(normal, dtype=float)
+    ring, _, _, nvalid = _clipped_ring(normal, point, lo, hi)
     cross = jnp.cross(ring, jnp.roll(ring, -1, axis=0)) @ normal
     return jnp.where(nvalid >= 3, 0.5 * jnp.abs(jnp.sum(cross)), 0.0)
 

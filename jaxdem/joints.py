@@ -34,6 +34,25 @@ import numpy as np
 from criteria.joints import JointSet, joint_planes
 
 
+def as_joint_sets(joint_sets) -> tuple[JointSet, ...]:
+    """Validated ``JointSet`` tuple from JointSet items or mappings of their fields (as read
+    from a TOML table or JSON). A label string such as '030/45' is refused with a pointer to
+    ``criteria.joints.parse_system`` (it would otherwise be iterated character by character)."""
+    if isinstance(joint_sets, (str, bytes)):
+        raise ValueError(f"joint sets {joint_sets!r} is a string; build them with "
+                         "criteria.joints.parse_system(label, spacing_m, count)")
+    if isinstance(joint_sets, (JointSet, Mapping)):
+        joint_sets = (joint_sets,)
+    out = []
+    for k, js in enumerate(joint_sets):
+        if isinstance(js, Mapping):
+            js = JointSet(**js)
+        elif not isinstance(js, JointSet):
+            raise ValueError(f"joint set {k} is {js!r}, not a JointSet or a mapping of its fields")
+        out.append(js)
+    return tuple(out)
+
+
 def planes_for(joint_sets: Sequence[JointSet | Mapping], lo, hi) -> tuple[jax.Array, jax.Array]:
     """All joint planes of ``joint_sets`` in the box [lo, hi] (m).
 
@@ -43,11 +62,7 @@ def planes_for(joint_sets: Sequence[JointSet | Mapping], lo, hi) -> tuple[jax.Ar
     Returns (normals (J, 3), points (J, 3)), J the total number of joints.
     """
     normals, points = [], []
-    for k, js in enumerate(joint_sets):
-        if isinstance(js, Mapping):
-            js = JointSet(**js)
-        elif not isinstance(js, JointSet):
-            raise ValueError(f"planes_for: joint set {k} is {js!r}, not a JointSet or a mapping of its fields")
+    for k, js in enumerate(as_joint_sets(joint_sets)):
         if not js.persistent:
             raise ValueError(f"planes_for: joint set {k} ({js.label}) has disc radius {js.radius_m} m; "
                              "joint sides checking supports persistent joints only")

@@ -161,3 +161,24 @@ def test_box_validation():
         fracture_tensor(JointSet(0.0, 0.0, 0.04), HI, LO)
     with pytest.raises(ValueError, match="parallel"):
         stress_frame([0, 0, 1.0], [0, 0, 2.0])
+
+
+def test_clipped_polygon_vertices_lie_on_the_plane_and_give_the_area():
+    from criteria.joints import clipped_area, clipped_polygon, unit_normal
+
+    lo, hi = np.zeros(3), np.array([0.16, 0.12, 0.1])
+    n = np.asarray(unit_normal(30.0, 45.0))
+    x0 = 0.5 * (lo + hi)
+    v = clipped_polygon(n, x0, lo, hi)
+    assert v.shape[1] == 3 and len(v) >= 3
+    np.testing.assert_allclose((v - x0) @ n, 0.0, atol=1e-15)
+    assert np.all(v >= lo - 1e-15) and np.all(v <= hi + 1e-15)
+    rel = v - v.mean(0)
+    shoelace = 0.5 * abs(np.sum(np.cross(rel, np.roll(rel, -1, 0)) @ n))
+    np.testing.assert_allclose(shoelace, float(clipped_area(n, x0, lo, hi)), rtol=1e-12)
+    # A horizontal plane through the box: the rectangle of its x-y section.
+    h = clipped_polygon(np.array([0.0, 0.0, 1.0]), x0, lo, hi)
+    assert len(h) == 4
+    np.testing.assert_allclose(0.5 * abs(np.sum(np.cross(h - h.mean(0), np.roll(h - h.mean(0), -1, 0))[:, 2])),
+                               0.16 * 0.12, rtol=1e-12)
+    assert clipped_polygon(np.array([0.0, 0.0, 1.0]), np.array([0, 0, 0.5]), lo, hi).shape == (0, 3)
