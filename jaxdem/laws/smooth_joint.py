@@ -76,6 +76,8 @@ class Params:
     dilation_deg:      deg   dilation angle psi
     radius_multiplier: -     lambda, A = pi (lambda r_min)^2
     gap_tolerance:     -     the contact acts while the gap is below gap_tolerance * r_min
+                             (keep gap_tolerance * r_min below the neighbour skin: a pair
+                             leaves the list, and so stops acting, once its gap passes the skin)
     """
 
     k_n: jnp.ndarray = 4.0e9
