@@ -103,6 +103,16 @@ def test_dilation_angle_lifts_the_upper_block_by_tan_psi(sheared):
     assert rate(r10) == pytest.approx(math.tan(math.radians(10.0)), rel=0.25)
 
 
+def test_interrupted_direct_shear_leaves_a_valid_partial_file(cylinder, sheared, tmp_path):
+    # record_every = 10 as in ``sheared`` (the compiled step is reused); one row, then stop.
+    with pytest.raises(RuntimeError, match="normal load did not settle in 10 steps"):
+        jt.direct_shear(cylinder, MicroParams(), 0.2, shear_displacement_m=1e-3, record_every=10,
+                        normal_max_steps=10, out=tmp_path)
+    (path,) = tmp_path.glob("direct-shear_*.h5")
+    with h5py.File(path) as f:
+        assert not f.attrs["complete"] and f["stages/normal/normal_stress_Pa"].shape == (1,)
+
+
 # --- joint normal stiffness (simulation) ----------------------------------------------
 
 def test_joint_normal_gives_log_linear_closure(cylinder):
@@ -161,3 +171,16 @@ def test_cli_direct_shear_json(tmp_path, monkeypatch, capsys, sheared):
     assert "secant" in res["friction_method"]
     with h5py.File(tmp_path / res["result_file"][0]) as f:
         assert f.attrs["complete"]
+
+
+def test_cli_intact_peak_reads_only_complete_files(tmp_path):
+    f = tmp_path / "triaxial_s3-1_s2-1_N300_seed0.h5"
+    assert cli._intact_peak(tmp_path, "triaxial", 1.0, 1.0, 300, 0) is None  # no file
+    with h5py.File(f, "w") as h:
+        h.attrs["complete"] = False
+        h.attrs["summary"] = json.dumps({"peak_MPa": 7.5})
+    assert cli._intact_peak(tmp_path, "triaxial", 1.0, 1.0, 300, 0) is None  # interrupted run
+    with h5py.File(f, "a") as h:
+        h.attrs["complete"] = True
+    assert cli._intact_peak(tmp_path, "triaxial", 1.0, 1.0, 300, 0) == 7.5
+    assert cli._intact_peak(tmp_path, "triaxial", 2.0, 2.0, 300, 0) is None  # other stresses

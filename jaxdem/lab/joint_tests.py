@@ -355,7 +355,8 @@ def _platen_loading(state, model, rate, max_stress, area, stage, rf, prog, max_s
                     strain_limit: float = 0.02):
     """Close the z platens at ``rate`` (1/s), lateral faces free, until the axial stress
     (mean z wall force / ``area``) reaches ``max_stress`` (Pa), the rock fails (stress
-    back below 80 % of its maximum) or the axial strain passes ``strain_limit``.
+    back below 80 % of its maximum once bonds have broken) or the axial strain passes
+    ``strain_limit``.
     Returns (state, rows, ended_by)."""
     from jaxdem.lab.stages import Equilibrium, Stage, WallMode, apply_stage_walls
     from jaxdem.run import run
@@ -380,8 +381,11 @@ def _platen_loading(state, model, rate, max_stress, area, stage, rf, prog, max_s
         r.add(row)
         info["max"] = max(info["max"], sig)
         prog.update(stage, row["step"], min(1.0, max(sig, 0.0) / max_stress))
-        # Failure counts only past the seating noise (a quarter of the top stress).
-        failed = info["max"] > 0.25 * max_stress and sig < 0.8 * info["max"]
+        # Failure: a drop to 80 % of the maximum after bonds have broken (as ``PostPeak``);
+        # a drop without cracking is seating noise (measured: at 1/s on the 100 mm cylinder).
+        cracks = row["broken_tensile"] + row["broken_shear"]
+        info.setdefault("cracks0", cracks)
+        failed = cracks > info["cracks0"] and info["max"] > 0.25 * max_stress and sig < 0.8 * info["max"]
         for why, hit in (("max_stress", sig >= max_stress), ("failure", failed),
                          ("strain_limit", delta / length > strain_limit)):
             if hit:
