@@ -5,7 +5,7 @@ benchmarks/results/joint_lab.jsonl.
 
     nice -n 10 python benchmarks/joint_lab.py shear --dmin 5.5 --normal 0.1 0.2 0.3 --displacement 2
     nice -n 10 python benchmarks/joint_lab.py shear --dmin 5.5 --normal 0.2 --displacement 2 --rate 100
-    nice -n 10 python benchmarks/joint_lab.py normal --dmin 5.5 --max-stress 1.2 --rate 0.2
+    nice -n 10 python benchmarks/joint_lab.py normal --dmin 5.5 --max-stress 1.2 --rate 0.2 --figure docs/figures/joint_normal.png
 """
 from __future__ import annotations
 
@@ -34,6 +34,7 @@ def main(argv=None):
     ap.add_argument("--rate", type=float, default=None, help="shear: mm/s (default 200); normal: 1/s (default 0.1)")
     ap.add_argument("--grip-gap", type=float, default=1.5)
     ap.add_argument("--max-stress", type=float, default=jt.DEFAULT_NORMAL_MAX_MPA, help="normal: MPa")
+    ap.add_argument("--figure", default=None, help="normal: PNG of the closure curve")
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
     size = jt.SHEAR_SIZE_M if a.test == "shear" else jt.NORMAL_SIZE_M
@@ -55,6 +56,8 @@ def main(argv=None):
         kw = {"strain_rate": a.rate} if a.rate else {}
         r = jt.joint_normal(cyl, MicroParams(), max_stress_MPa=a.max_stress, progress=True, **kw)
         recs = [{"benchmark": "joint_lab", **r.summary}]
+        if a.figure:
+            jt.plot_joint_normal(r, a.figure)
         print(json.dumps({k: r.summary[k] for k in ("B_per_mm", "r2", "fit_range_MPa", "closure_at_top_mm")}))
     for r in recs:
         r["genesis_or_cache_s"] = genesis_s
