@@ -184,3 +184,18 @@ def test_cli_intact_peak_reads_only_complete_files(tmp_path):
         h.attrs["complete"] = True
     assert cli._intact_peak(tmp_path, "triaxial", 1.0, 1.0, 300, 0) == 7.5
     assert cli._intact_peak(tmp_path, "triaxial", 2.0, 2.0, 300, 0) is None  # other stresses
+
+
+def test_box_radii_fill_the_box_volume_and_bad_sizes_are_refused():
+    from jaxdem import genesis
+
+    size = (0.05, 0.05, 0.10)
+    r = genesis.radii_for(None, 0.0055, np.asarray(size), 1.66, 0.37, np.random.default_rng(0))
+    assert np.sum(4 / 3 * np.pi * r**3) == pytest.approx(0.63 * 0.05 * 0.05 * 0.10, rel=1e-12)
+    cube = genesis.radii_for(300, None, 0.16, 1.66, 0.37, np.random.default_rng(0))
+    assert np.array_equal(cube, genesis.radii_for(300, None, np.full(3, 0.16), 1.66, 0.37, np.random.default_rng(0)))
+    with pytest.raises(ValueError, match="sample size must be three positive edges"):
+        genesis.generate(n_particles=10, size=(0.05, -0.05, 0.1))
+    box = load_sample(BOX)  # made by generate(size=(0.05, 0.05, 0.05), d_min=5.5 mm)
+    assert box.report["d_min_m"] == pytest.approx(0.0054, abs=2e-4)
+    assert np.allclose(box.report["edge_m"], 0.0514, atol=5e-4)  # servo to 0.056 MPa expands it 3 %
