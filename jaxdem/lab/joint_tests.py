@@ -158,7 +158,7 @@ def shear_grips(sample: Sample, joint_z: float, grip_gap: float, normal_force_N:
     return make_grips(member, mass, prescribed=prescribed, load=load, dtype=dtype), member
 
 
-DEFAULT_SHEAR_RATE = 0.2  # m/s; see docs/joints.md (halving it changes the peak by < 2 %)
+DEFAULT_SHEAR_RATE = 0.2  # m/s; docs/joints.md: halving it changed the peak by -0.34 %
 
 
 def direct_shear(
@@ -180,8 +180,9 @@ def direct_shear(
     normal stress ``normal_MPa`` (a dead load sigma_n A on the upper grip, A = pi D^2/4).
 
     Stage "normal": the load is applied and held until the normal force on the lower
-    grip (the load cell: what crosses the joint) is within 1 % of it for 3 rows. Stage "shear": the upper grip moves at
-    ``shear_rate_m_per_s`` in x until the shear displacement reaches
+    grip (the load cell: what crosses the joint) is within 1 % of it for 3 rows. Stage
+    "shear": the upper grip moves at ``shear_rate_m_per_s`` in x until the shear
+    displacement reaches
     ``shear_displacement_m`` (default 3 D_min, D_min = twice the smallest radius).
     ``joint_sides_checking``: see ``jaxdem.step.Joints``. Rows (SI): shear and normal
     displacement (m), shear and normal stress (Pa, nominal area), forces (N).
