@@ -163,10 +163,12 @@ def _lab(args) -> int:
             raise ValueError(f"--normal is for direct-shear, not {args.kind}")
         if args.kind == "direct-shear" and args.normal is None:
             raise ValueError("direct-shear needs --normal MPa [MPa ...] (normal stress on the joint)")
-        if args.kind not in JOINT_TESTS and (args.dmin is not None or args.no_jsc or args.shear_rate
+        if args.kind not in JOINT_TESTS and (args.dmin is not None or args.shear_rate
                                              or args.displacement or args.max_stress):
-            raise ValueError(f"--dmin, --no-jsc, --shear-rate, --displacement, --max-stress are for "
+            raise ValueError(f"--dmin, --shear-rate, --displacement, --max-stress are for "
                              f"direct-shear / joint-normal, not {args.kind}")
+        if args.no_jsc and args.kind not in JOINT_TESTS and args.joints is None:
+            raise ValueError("--no-jsc needs joints (--joints, or direct-shear / joint-normal)")
         if args.particles is not None and args.dmin is not None:
             raise ValueError("give --particles or --dmin, not both")
         if args.joints is not None and args.kind not in joint_kinds:
@@ -191,7 +193,8 @@ def _lab(args) -> int:
     sample = io.cached_sample(args.particles, args.seed)
     kw = {"strain_rate": args.rate or DEFAULT_STRAIN_RATE, "dtype": dtype, "progress": not quiet}
     if args.cmd == "test":
-        r = run_test(args.kind, sample, params, args.s3, args.s2, out=out, joint_sets=joint_sets, **kw)
+        r = run_test(args.kind, sample, params, args.s3, args.s2, out=out, joint_sets=joint_sets,
+                     joint_sides_checking=not args.no_jsc, **kw)
         plots.stress_strain(r, out / f"{Path(r.path).stem}.png")
         if joint_sets:
             s2 = args.s3 if args.s2 is None else args.s2
@@ -275,7 +278,7 @@ def main(argv=None) -> int:
     t.add_argument("--max-stress", type=_positive_float("--max-stress"), default=None,
                    help="joint-normal: top axial stress, MPa (default 3)")
     t.add_argument("--no-jsc", action="store_true",
-                   help="direct-shear / joint-normal: no joint sides checking (shows interlocking)")
+                   help="no joint sides checking (shows interlocking): direct-shear, joint-normal, --joints")
     sample_args(t, 1000)
     m = sub.add_parser("macro", help="UCS, tensile strength, E, nu, cohesion, friction angle (Table 1)")
     sample_args(m, 1000)

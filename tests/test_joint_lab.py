@@ -139,6 +139,7 @@ def test_joint_normal_gives_log_linear_closure(cylinder):
     (["test", "polyaxial", "--s3", "1", "--joints", "030/15,"], "not of the form 'ddd/dd"),
     (["test", "joint-normal", "--normal", "1"], "are for direct-shear, not joint-normal"),
     (["test", "brazilian", "--joints", "030/15"], "--joints works with"),
+    (["test", "triaxial", "--s3", "1", "--no-jsc"], "--no-jsc needs joints"),
 ])
 def test_cli_bad_input_exits_2_with_one_line(args, needle, tmp_path, capsys):
     try:
