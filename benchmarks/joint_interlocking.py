@@ -87,7 +87,7 @@ def plot(results: Path, figure: Path, normal_MPa: float | None = None):
         b.plot(u, np.asarray(c["normal_displacement_m"]) * 1e3, label=lab)
     a.set(xlabel="shear displacement / $D_{min}$", ylabel="shear stress (MPa)", title="direct shear, smooth joint")
     b.set(xlabel="shear displacement / $D_{min}$", ylabel="normal displacement (mm, + dilation)")
-    a.legend(fontsize=8)
+    b.legend(fontsize=7, loc="upper left")
     from jaxdem.lab.plots import _save
 
     _save(fig, figure)
