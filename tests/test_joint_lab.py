@@ -71,11 +71,11 @@ def test_B_fit_and_closure_curve_from_the_exact_law():
 @pytest.fixture(scope="module")
 def sheared(cylinder, tmp_path_factory):
     out = tmp_path_factory.mktemp("ds")
-    # A row every 40 steps (~100 rows over 1 mm): the host work per row, not the steps,
+    # A row every 80 steps (~50 rows over 1 mm): the host work per row, not the steps,
     # dominates runs this small.
-    r0 = jt.direct_shear(cylinder, MicroParams(), 0.2, shear_displacement_m=1.0e-3, record_every=40, out=out)
+    r0 = jt.direct_shear(cylinder, MicroParams(), 0.2, shear_displacement_m=1.0e-3, record_every=80, out=out)
     p10 = dataclasses.replace(MicroParams(), joint_dilation_deg=10.0)
-    r10 = jt.direct_shear(cylinder, p10, 0.2, shear_displacement_m=1.0e-3, record_every=40)
+    r10 = jt.direct_shear(cylinder, p10, 0.2, shear_displacement_m=1.0e-3, record_every=80)
     return r0, r10
 
 
@@ -107,10 +107,10 @@ def test_dilation_angle_lifts_the_upper_block_by_tan_psi(sheared):
 
 
 def test_interrupted_direct_shear_leaves_a_valid_partial_file(cylinder, sheared, tmp_path):
-    # record_every = 40 as in ``sheared`` (the compiled step is reused); one row, then stop.
-    with pytest.raises(RuntimeError, match="normal load did not settle in 40 steps"):
-        jt.direct_shear(cylinder, MicroParams(), 0.2, shear_displacement_m=1e-3, record_every=40,
-                        normal_max_steps=40, out=tmp_path)
+    # record_every = 80 as in ``sheared`` (the compiled step is reused); one row, then stop.
+    with pytest.raises(RuntimeError, match="normal load did not settle in 80 steps"):
+        jt.direct_shear(cylinder, MicroParams(), 0.2, shear_displacement_m=1e-3, record_every=80,
+                        normal_max_steps=80, out=tmp_path)
     (path,) = tmp_path.glob("direct-shear_*.h5")
     with h5py.File(path) as f:
         assert not f.attrs["complete"] and f["stages/normal/normal_stress_Pa"].shape == (1,)
@@ -122,7 +122,7 @@ def test_joint_normal_gives_log_linear_closure(cylinder):
     # 50 mm high cylinder, to 0.6 MPa at 1/s (quick; the 100 mm one to 1.2 MPa at 0.2/s
     # gives 32.5 /mm, docs/joints.md). Every joint contact follows sigma* exp(B c - 1), so
     # the cylinder's ln(sigma)-closure slope is the contact law's B = 31 /mm (measured 30.8).
-    r = jt.joint_normal(cylinder, MicroParams(), max_stress_MPa=0.6, strain_rate=1.0, record_every=20)
+    r = jt.joint_normal(cylinder, MicroParams(), max_stress_MPa=0.6, strain_rate=1.0, record_every=50)
     s = r.summary
     assert s["B_per_mm"] == pytest.approx(31.0, rel=0.2) and s["r2"] > 0.999
     assert s["closure_at_top_mm"] > 0 and s["intact_ended_by"] == s["jointed_ended_by"] == "max_stress"
@@ -166,8 +166,8 @@ def test_cli_direct_shear_json(tmp_path, monkeypatch, capsys, sheared):
     cache = tmp_path / "results" / "samples"
     cache.mkdir(parents=True)
     shutil.copy(BOX, cache / BOX.name)
-    # Rows every 40 steps as in ``sheared``: the compiled step is reused (record_every is static).
-    monkeypatch.setattr(jt, "direct_shear", functools.partial(jt.direct_shear, record_every=40))
+    # Rows every 80 steps as in ``sheared``: the compiled step is reused (record_every is static).
+    monkeypatch.setattr(jt, "direct_shear", functools.partial(jt.direct_shear, record_every=80))
     rc = cli.main(["test", "direct-shear", "--normal", "0.2", "--displacement", "0.3", "--json", "--out", "o"])
     out, err = capsys.readouterr()
     assert rc == 0 and err == ""  # --json: no progress bar
