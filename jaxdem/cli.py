@@ -272,7 +272,7 @@ def main(argv=None) -> int:
     t.add_argument("--dmin", type=_positive_float("--dmin"), default=None,
                    help="direct-shear / joint-normal: D_min of the sample, mm (default 5.5; the paper: 2.7)")
     t.add_argument("--shear-rate", type=_positive_float("--shear-rate"), default=None,
-                   help="direct-shear: shear velocity, mm/s (default 50)")
+                   help="direct-shear: shear velocity, mm/s (default 200)")
     t.add_argument("--displacement", type=_positive_float("--displacement"), default=None,
                    help="direct-shear: shear displacement, mm (default 3 D_min)")
     t.add_argument("--max-stress", type=_positive_float("--max-stress"), default=None,
