@@ -4,6 +4,7 @@ disc sets the measured sigma_t, against a direct tension test of the same cube.
     python benchmarks/brazilian_study.py arcs --particles 1000 --arcs 0 20 30 40 60 80
     python benchmarks/brazilian_study.py tension --particles 1000
     python benchmarks/brazilian_study.py table
+    python benchmarks/brazilian_study.py curves --particles 1000   # docs/figures/brazilian_curves.png
 
 ``arcs``: Brazilian test of the disc carved from the cached cube with jaws of contact arc
 2 alpha (0: flat platens), paper's micro-parameters, 0.1 /s; per case the peak (ISRM
@@ -122,9 +123,48 @@ def table() -> str:
     return "\n".join(out)
 
 
+def curves(n: int, seed: int, rate: float) -> Path:
+    """Force and broken bonds against strain on the disc of the n-particle cube: flat
+    platens run to 2 % with no drop stop (the old criterion's stop marked), jaws of 20 and
+    60 deg with the default criterion. Writes docs/figures/brazilian_curves.png."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from jaxdem.lab.stages import PostPeak, post_peak_update
+
+    sample = io.cached_sample(n, seed)
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    for arc, kw, label in ((None, {"drop_to": 0.0, "strain_limit": 0.02}, "flat platens"),
+                           (20.0, {}, "jaws, 2 alpha = 20 deg"), (60.0, {}, "jaws, 2 alpha = 60 deg (default)")):
+        r = run_test("brazilian", sample, strain_rate=rate, jaw_arc_deg=arc, **kw)
+        rows = r.stages[-1].rows
+        e, f = 100 * rows["wall_strain"][:, 2], rows["force_N"][:, 2] / 1e3
+        cracks = rows["broken_tensile"] + rows["broken_shear"]
+        line, = a.plot(e, f, label=f"{label}: sigma_t {r.summary['peak_MPa']:.2f} MPa")
+        b.plot(e, cracks, color=line.get_color())
+        if arc is None:  # where protocol 1 (first drop below 0.8 x peak) stopped
+            info: dict = {}
+            old = PostPeak(drop_to=0.8, strain_limit=0.01)
+            k = next((k for k in range(len(e)) if post_peak_update(old, info, f[k] * 1e3, e[k] / 100, cracks[k])),
+                     len(e) - 1)
+            a.plot(e[k], f[k], "kx", ms=10, label="where protocol 1 stopped (first drop below 0.8 x peak, or 1 %)")
+    a.set_xlabel("closure / D, %")
+    a.set_ylabel("load P, kN")
+    a.legend(fontsize=8)
+    a.set_title(f"Brazilian disc of the {n}-particle cube (seed {seed})")
+    b.set_xlabel("closure / D, %")
+    b.set_ylabel("broken bonds")
+    fig.tight_layout()
+    out = Path(__file__).resolve().parent.parent / "docs" / "figures" / "brazilian_curves.png"
+    fig.savefig(out, dpi=110)
+    return out
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("study", choices=["arcs", "tension", "table"])
+    ap.add_argument("study", choices=["arcs", "tension", "table", "curves"])
     ap.add_argument("--particles", type=int, nargs="+", default=[1000])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--arcs", type=float, nargs="+", default=[0, 20, 30, 40, 60, 80])
@@ -132,6 +172,9 @@ def main():
     args = ap.parse_args()
     if args.study == "table":
         print(table())
+        return
+    if args.study == "curves":
+        print(curves(args.particles[0], args.seeds[0], args.rate))
         return
     for n in args.particles:
         for seed in args.seeds:

@@ -192,6 +192,10 @@ def cost_estimate(n_target: int = 103663, path: Path = RESULTS / "resolution.jso
     pe, ce = np.polyfit(np.log(ne[big]), np.log(ms[big]), 1)
     ms_t = float(np.exp(ce) * n_target ** pe)
     lines = [f"cost per step ~ N^{pe:.2f} (engine_scaling, N >= 8000): {ms_t:.0f} ms/step at N = {n_target}"]
+    gen = [r["genesis"]["steps"] for r in rows if r.get("test") == "uniaxial" and (r.get("genesis") or {}).get("steps")]
+    if gen:
+        lines.append(f"genesis: {np.median(gen):.0f} steps (median, N-independent) -> "
+                     f"{np.median(gen) * ms_t / 1e3 / 3600:.1f} h")
     for test in ("uniaxial", "brazilian"):
         rr = [r for r in rows if r.get("test") == test and r.get("protocol", BRAZILIAN_PROTOCOL) == BRAZILIAN_PROTOCOL]
         if len({r["particles"] for r in rr}) < 2:
@@ -201,9 +205,16 @@ def cost_estimate(n_target: int = 103663, path: Path = RESULTS / "resolution.jso
         ps, cs = np.polyfit(np.log(n), np.log(st), 1)
         c13 = float(np.exp(np.mean(np.log(st) - np.log(n) / 3)))
         steps = float(np.exp(cs) * n_target ** ps)
+        # A disc keeps ~2/3 of the cube's particles: its steps cost that fraction.
+        frac = float(np.median([r["disc_particles"] / r["particles"] for r in rr])) if test == "brazilian" else 1.0
         lines.append(f"{test}: steps ~ N^{ps:.3f} (fit over N = {int(n.min())}-{int(n.max())}; N^(1/3) fit "
                      f"gives {c13 * n_target ** (1 / 3):.0f}) -> {steps:.0f} steps at N = {n_target}, "
-                     f"{steps * ms_t / 1e3 / 3600:.1f} h at {ms_t:.0f} ms/step")
+                     f"{steps * ms_t * frac / 1e3 / 3600:.1f} h at {ms_t * frac:.0f} ms/step")
+        w = np.array([r["wall_s"] for r in rr], float)
+        pw, cw = np.polyfit(np.log(n), np.log(w), 1)
+        c43 = float(np.exp(np.mean(np.log(w) - 4 / 3 * np.log(n))))
+        lines.append(f"  measured wall times (loaded machine): c N^(4/3) fit -> {c43 * n_target ** (4 / 3) / 3600:.1f} h; "
+                     f"free fit N^{pw:.2f} -> {np.exp(cw) * n_target ** pw / 3600:.1f} h")
     return "\n".join(lines)
 
 
