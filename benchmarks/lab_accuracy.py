@@ -132,18 +132,22 @@ def resolution_chart(path: Path = RESULTS / "resolution.jsonl") -> None:
         ax.set_xscale("log")
         ax.set_xlabel("particles in the cube")
         ax.set_ylabel(label)
+    for ax in axes[:4]:
+        ns = sorted({r["particles"] for r in uni + bra})
+        ax.set_xticks(ns, [f"{n // 1000}k" if n >= 1000 else str(n) for n in ns], minor=False)
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ax = axes[4]
-    for rr, m, lab in ((uni, "o", "uniaxial"), (bra, "s", "Brazilian")):
+    for rr, m, lab in ((uni, "o", "uniaxial, measured (loaded CPU)"), (bra, "s", "Brazilian, measured (loaded CPU)")):
         if rr:
             ax.loglog([r["particles"] for r in rr], [r["wall_s"] for r in rr], m, alpha=0.6, label=lab)
-    fit = wall_time_fit(uni)
-    if fit is not None:
-        x = np.geomspace(min(r["particles"] for r in uni), 103663, 50)
-        ax.loglog(x, fit["c"] * x ** (4 / 3), "k--", lw=1, label="uniaxial fit c N^(4/3)")
-        ax.plot(103663, fit["c"] * 103663 ** (4 / 3), "k*", ms=10)
+    model = _cost_model(uni)
+    if model is not None:
+        x = np.geomspace(1000, 103663, 50)
+        ax.loglog(x, model(x), "k--", lw=1, label="steps fit x cost per step x 1.2 (quiet)")
+        ax.plot(103663, model(103663), "k*", ms=10, label=f"103,663: {model(103663) / 3600:.1f} h")
     ax.set_xlabel("particles")
     ax.set_ylabel("wall time of the test, s")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(FIGS / "lab_resolution.png", dpi=110)
 
@@ -216,6 +220,21 @@ def cost_estimate(n_target: int = 103663, path: Path = RESULTS / "resolution.jso
         lines.append(f"  measured wall times (loaded machine): c N^(4/3) fit -> {c43 * n_target ** (4 / 3) / 3600:.1f} h; "
                      f"free fit N^{pw:.2f} -> {np.exp(cw) * n_target ** pw / 3600:.1f} h")
     return "\n".join(lines)
+
+
+def _cost_model(rows: list[dict], overhead: float = 1.2):
+    """Predicted quiet-machine wall time (s) of a test against N: power-law fit of the
+    exact step counts of ``rows`` times the power-law cost per step of
+    engine_scaling.jsonl (N >= 8000) times the host overhead measured at 8,000 (~1.2)."""
+    eng = _done(RESULTS / "engine_scaling.jsonl")
+    if not eng or len({r["particles"] for r in rows}) < 2:
+        return None
+    ne = np.array([r["particles"] for r in eng], float)
+    ms = np.array([r["ms_per_step"] for r in eng], float)
+    pe, ce = np.polyfit(np.log(ne[ne >= 8000]), np.log(ms[ne >= 8000]), 1)
+    n = np.array([r["particles"] for r in rows], float)
+    ps, cs = np.polyfit(np.log(n), np.log([r["steps"] for r in rows]), 1)
+    return lambda x: overhead * np.exp(cs) * np.asarray(x, float) ** ps * np.exp(ce) * np.asarray(x, float) ** pe / 1e3
 
 
 def wall_time_fit(rows: list[dict]) -> dict | None:
