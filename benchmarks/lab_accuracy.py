@@ -187,7 +187,7 @@ def cost_estimate(n_target: int = 103663, path: Path = RESULTS / "resolution.jso
     counts of the study (N^(1/3) expected: dt ~ R at a fixed strain rate) times the cost
     per step from a power-law fit of benchmarks/results/engine_scaling.jsonl (quiet machine)."""
     rows = _done(path)
-    eng = _done(RESULTS / "engine_scaling.jsonl")
+    eng = _quiet_engine_rows()
     if not eng:
         return "no engine_scaling.jsonl"
     ne = np.array([r["particles"] for r in eng], float)
@@ -222,11 +222,17 @@ def cost_estimate(n_target: int = 103663, path: Path = RESULTS / "resolution.jso
     return "\n".join(lines)
 
 
+def _quiet_engine_rows() -> list[dict]:
+    """engine_scaling.jsonl rows measured on a quiet machine (rows that record a 1-minute
+    load average of 2 or more were taken under load and are left out)."""
+    return [r for r in _done(RESULTS / "engine_scaling.jsonl") if r.get("load1", 0.0) < 2.0]
+
+
 def _cost_model(rows: list[dict], overhead: float = 1.2):
     """Predicted quiet-machine wall time (s) of a test against N: power-law fit of the
     exact step counts of ``rows`` times the power-law cost per step of
     engine_scaling.jsonl (N >= 8000) times the host overhead measured at 8,000 (~1.2)."""
-    eng = _done(RESULTS / "engine_scaling.jsonl")
+    eng = _quiet_engine_rows()
     if not eng or len({r["particles"] for r in rows}) < 2:
         return None
     ne = np.array([r["particles"] for r in eng], float)
