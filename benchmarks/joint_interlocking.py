@@ -88,9 +88,9 @@ def plot(results: Path, figure: Path, normal_MPa: float | None = None):
     a.set(xlabel="shear displacement / $D_{min}$", ylabel="shear stress (MPa)", title="direct shear, smooth joint")
     b.set(xlabel="shear displacement / $D_{min}$", ylabel="normal displacement (mm, + dilation)")
     b.legend(fontsize=7, loc="upper left")
-    from jaxdem.lab.plots import _save
+    from jaxdem.lab.plots import save_figure
 
-    _save(fig, figure)
+    save_figure(fig, figure)
     print(f"chart -> {figure}")
 
 

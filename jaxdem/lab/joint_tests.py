@@ -189,7 +189,7 @@ def direct_shear(
     Summary: peak and residual shear stress (MPa; residual = mean over the last 20 % of
     the displacement), secant shear stiffness at 50 % of the peak (GPa/m), dilation (mm).
     """
-    from jaxdem.lab.protocols import _ResultFile
+    from jaxdem.lab.protocols import ResultFile
     from jaxdem.lab.stages import Progress
     from jaxdem.run import run
     from jaxdem.timestep import critical_timestep
@@ -219,7 +219,7 @@ def direct_shear(
     tag = "" if joint_sides_checking else "_noJSC"
     if out is not None:
         path = Path(out) / f"direct-shear_sn-{normal_MPa:g}_N{sample.n_particles}_seed{sample.seed}{tag}.h5"
-        rf = _ResultFile(path, {"test": "direct-shear", "normal_MPa": normal_MPa, "params": vars(params),
+        rf = ResultFile(path, {"test": "direct-shear", "normal_MPa": normal_MPa, "params": vars(params),
                                 "sample": sample.report, "dt_s": dt, "shear_rate_m_per_s": rate,
                                 "shear_displacement_m": u_max, "joint_sides_checking": bool(joint_sides_checking),
                                 "grip_gap_R_max": grip_gap, "area_m2": area, "area": "nominal pi D^2 / 4"})
@@ -460,7 +460,7 @@ def joint_normal(
     with the mid-height joint up to the stress the intact one reached; closure(sigma) from ``closure_curve``; B from ``fit_B`` over
     ``fit_range`` (fractions of the top stress reached by both). Stresses on the nominal
     area pi D^2 / 4. The same timestep runs both (the smaller of the two safe ones)."""
-    from jaxdem.lab.protocols import _ResultFile
+    from jaxdem.lab.protocols import ResultFile
     from jaxdem.lab.stages import Progress
     from jaxdem.timestep import critical_timestep
 
@@ -492,7 +492,7 @@ def joint_normal(
     path = rf = None
     if out is not None:
         path = Path(out) / f"joint-normal_max-{max_stress_MPa:g}_N{sample.n_particles}_seed{sample.seed}.h5"
-        rf = _ResultFile(path, {"test": "joint-normal", "max_stress_MPa": max_stress_MPa, "params": vars(params),
+        rf = ResultFile(path, {"test": "joint-normal", "max_stress_MPa": max_stress_MPa, "params": vars(params),
                                 "sample": sample.report, "dt_s": dt, "strain_rate_per_s": rate,
                                 "joint_sides_checking": bool(joint_sides_checking), "area_m2": area,
                                 "area": "nominal pi D^2 / 4"})
@@ -533,7 +533,7 @@ def plot_direct_shear(result: JointTestResult, path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from jaxdem.lab.plots import _save
+    from jaxdem.lab.plots import save_figure
 
     r = result.rows["shear"]
     s = result.summary
@@ -546,7 +546,7 @@ def plot_direct_shear(result: JointTestResult, path) -> Path:
     a.legend()
     b.plot(u, 1e3 * r["normal_displacement_m"])
     b.set(xlabel="shear displacement (mm)", ylabel="normal displacement (mm, + dilation)")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_joint_normal(result: JointTestResult, path) -> Path:
@@ -556,7 +556,7 @@ def plot_joint_normal(result: JointTestResult, path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from jaxdem.lab.plots import _save
+    from jaxdem.lab.plots import save_figure
 
     c = result.rows["closure"]
     s = result.summary
@@ -567,4 +567,4 @@ def plot_joint_normal(result: JointTestResult, path) -> Path:
     b.semilogy(x, c["axial_stress_Pa"] / 1e6)
     b.set(xlabel="joint closure (mm)", ylabel="normal stress (MPa, log)",
           title=f"B = {s['B_per_mm']:.3g} /mm (R$^2$ {s['r2']:.3f})")
-    return _save(fig, path)
+    return save_figure(fig, path)

@@ -12,7 +12,8 @@ import numpy as np  # noqa: E402
 from jaxdem.lab.protocols import LabResult  # noqa: E402
 
 
-def _save(fig, path) -> Path:
+def save_figure(fig, path) -> Path:
+    """Lay out, write (PNG at 110 dpi, parent folders made) and close ``fig``; returns the path."""
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -24,6 +25,8 @@ def _save(fig, path) -> Path:
 def stress_strain(result: LabResult, path) -> Path:
     """Axial stress against axial, lateral and volumetric strain; cracks against axial strain."""
     r = result.stages[-1].rows
+    if result.test == "brazilian":
+        return _brazilian(result, path)
     axes = [1, 2] if result.test == "biaxial" else [2]
     ax_strain = r["wall_strain"][:, axes].mean(1) * 100
     s1 = r["stress_Pa"][:, axes].mean(1) / 1e6
@@ -43,7 +46,27 @@ def stress_strain(result: LabResult, path) -> Path:
     b.set_xlabel("axial strain, %")
     b.set_ylabel("broken bonds")
     b.legend()
-    return _save(fig, path)
+    return save_figure(fig, path)
+
+
+def _brazilian(result: LabResult, path) -> Path:
+    """Load as 2 P / (pi D t) against platen closure / D, and cracks against closure."""
+    r, s = result.stages[-1].rows, result.summary
+    jaws = "jaw_force_N" in r
+    force = r["jaw_force_N"] if jaws else r["force_N"][:, 2]
+    closure = (r["jaw_strain"] if jaws else r["wall_strain"][:, 2]) * 100
+    isrm = 2 * force / (np.pi * s["disc_D_m"] * s["disc_t_m"]) / 1e6
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    a.plot(closure, isrm)
+    a.set_xlabel("platen closure / D, %")
+    a.set_ylabel("2 P / (pi D t), MPa")
+    a.set_title(f"brazilian ({s.get('loading', '')}): sigma_t {s['peak_MPa']:.2f} MPa")
+    b.plot(closure, r["broken_tensile"], label="tensile")
+    b.plot(closure, r["broken_shear"], label="shear")
+    b.set_xlabel("platen closure / D, %")
+    b.set_ylabel("broken bonds")
+    b.legend()
+    return save_figure(fig, path)
 
 
 def mohr_coulomb(props: dict, path) -> Path:
@@ -58,4 +81,4 @@ def mohr_coulomb(props: dict, path) -> Path:
     a.set_xlabel("sigma_3, MPa")
     a.set_ylabel("sigma_1 at peak, MPa")
     a.legend()
-    return _save(fig, path)
+    return save_figure(fig, path)

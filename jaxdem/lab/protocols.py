@@ -28,6 +28,7 @@ import numpy as np
 
 from jaxdem import __version__, genesis
 from jaxdem.genesis import Sample
+from jaxdem.joints import as_joint_sets
 from jaxdem.lab import measure
 from jaxdem.lab.stages import Equilibrium, Jaws, PostPeak, Progress, Stage, StageResult, WallMode, run_stage
 from jaxdem.params import MicroParams
@@ -134,8 +135,10 @@ def _summary(kind: str, loading: StageResult, sigma3: float, sigma2: float, samp
     }
 
 
-class _ResultFile:
-    """HDF5 result file written as the test runs (valid after every chunk)."""
+class ResultFile:
+    """HDF5 result file written as the test runs (valid after every chunk): attributes
+    ``format``, ``version``, ``complete`` (False until ``finish``) and JSON ``attrs``; rows
+    appended under ``stages/<stage>/<column>``; ``summary`` (JSON) at the end."""
 
     def __init__(self, path: Path, attrs: dict):
         self.path = path
@@ -309,7 +312,7 @@ def run_test(
                 params = dataclasses.replace(params, wall_friction=params.friction)
         disc = (d, t, jaw_arc_deg, None if member is None else np.bincount(member[member >= 0]).tolist())
     t0 = time.perf_counter()
-    joint_sets = tuple(joint_sets)
+    joint_sets = as_joint_sets(joint_sets)
     if joint_sets and kind == "brazilian":
         raise ValueError("joints in a Brazilian disc are not supported")
     state = genesis.to_state(sample, params, dtype, joint_sets=joint_sets,
@@ -335,9 +338,10 @@ def run_test(
     rf = None
     if out is not None:
         tag = "" if not joint_sets else "_j" + "+".join(
-            f"{js.dip_direction_deg:03.0f}-{js.dip_deg:02.0f}" for js in joint_sets)
+            f"{js.dip_direction_deg:03.0f}-{js.dip_deg:02.0f}" for js in joint_sets) + (
+            "" if joint_sides_checking else "_noJSC")
         path = Path(out) / f"{kind}_s3-{sigma3_MPa:g}_s2-{sigma2_MPa:g}_N{sample.n_particles}_seed{sample.seed}{tag}.h5"
-        rf = _ResultFile(path, {"test": kind, "sigma3_MPa": sigma3_MPa, "sigma2_MPa": sigma2_MPa,
+        rf = ResultFile(path, {"test": kind, "sigma3_MPa": sigma3_MPa, "sigma2_MPa": sigma2_MPa,
                                 "params": vars(params), "sample": sample.report, "dt_s": dt,
                                 "strain_rate_per_s": strain_rate,
                                 "joint_sets": [dataclasses.asdict(js) for js in joint_sets],
