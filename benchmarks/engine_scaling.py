@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
+import time
 from pathlib import Path
 
 import matplotlib
@@ -37,17 +39,28 @@ def main():
     out = ROOT / "results" / "engine_scaling.jsonl"
     out.parent.mkdir(exist_ok=True)
     rows = []
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
     for n in args.particles:
         packing = compare_yade.build_packing(n, 0, work)
         r = bench(n, args.steps, args.dtype, packing=str(packing), platen_velocity=0.01, record_every=args.steps)
         r["ms_per_step"] = 1e3 * r["run_s"] / r["steps"]
+        r["commit"] = commit
+        r["load1"] = float(open("/proc/loadavg").read().split()[0])
+        r["utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
         rows.append(r)
         with out.open("a") as f:
             f.write(json.dumps(r) + "\n")
         print(json.dumps(r), flush=True)
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    # Rows from before the rows carried a commit (commit c18e5e4's code), for comparison.
+    old = [json.loads(x) for x in out.read_text().splitlines() if x.strip()]
+    old = sorted((r for r in old if "commit" not in r and r.get("dtype") == args.dtype), key=lambda r: r["particles"])
+    if old:
+        a.loglog([r["particles"] for r in old], [r["ms_per_step"] for r in old], "s--", color="0.6",
+                 label="c18e5e4 code, quiet machine (load1 ~1)")
+        b.semilogx([r["particles"] for r in old], [r["particle_steps_per_s"] for r in old], "s--", color="0.6")
     n = [r["particles"] for r in rows]
-    a.loglog(n, [r["ms_per_step"] for r in rows], "o-", label="jaxdem " + args.dtype)
+    a.loglog(n, [r["ms_per_step"] for r in rows], "o-", label=f"jaxdem {args.dtype} ({commit}), load1 {min(r['load1'] for r in rows):.0f}-{max(r['load1'] for r in rows):.0f}")
     a.loglog(n, [rows[0]["ms_per_step"] * x / n[0] for x in n], "k:", label="linear in N")
     a.set_xlabel("particles")
     a.set_ylabel("ms per step")
