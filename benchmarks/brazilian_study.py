@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
 from pathlib import Path
 
@@ -33,22 +32,14 @@ from jaxdem.params import MicroParams
 from jaxdem.run import run
 from jaxdem.timestep import critical_timestep
 
+import lab_accuracy  # noqa: E402  (benchmarks/, on sys.path when run as a script)
+
 PATH = Path(__file__).resolve().parent / "results" / "brazilian.jsonl"
 BINS = (0.0, 0.25, 0.5, 0.75, 10.0)
 
 
 def _case(key: dict, fn) -> dict:
-    rows = [json.loads(l) for l in PATH.read_text().splitlines()] if PATH.is_file() else []
-    for r in rows:
-        if all(r.get(k) == v for k, v in key.items()):
-            return r
-    t0 = time.perf_counter()
-    row = {**key, **fn(), "case_wall_s": time.perf_counter() - t0, "machine": f"{platform.machine()}, 2 cores"}
-    PATH.parent.mkdir(parents=True, exist_ok=True)
-    with PATH.open("a") as f:
-        f.write(json.dumps(row) + "\n")
-    print(json.dumps(row), flush=True)
-    return row
+    return lab_accuracy._case(PATH, key, fn)  # same resumable jsonl rows as the lab studies
 
 
 def brazilian(sample, arc: float, rate: float) -> dict:

@@ -56,6 +56,22 @@ class Sample:
         return int(self.bond_i.shape[0])
 
 
+def select(sample: Sample, keep, box_lo, box_hi, **report) -> Sample:
+    """The particles of ``sample`` where ``keep`` (N,) bool, the bonds between two kept
+    particles (renumbered), in the box [box_lo, box_hi] (m); ``report`` items are added to
+    the sample's report. Carving discs and cylinders out of a cube uses it."""
+    keep = np.asarray(keep, bool)
+    if keep.shape != (sample.n_particles,) or not keep.any():
+        raise ValueError(f"select: keep must be a non-empty (N,) mask for {sample.n_particles} particles")
+    new_index = -np.ones(sample.n_particles, np.int64)
+    new_index[keep] = np.arange(int(keep.sum()))
+    b = keep[sample.bond_i] & keep[sample.bond_j]
+    return Sample(pos=sample.pos[keep], radius=sample.radius[keep], box_lo=np.asarray(box_lo, float),
+                  box_hi=np.asarray(box_hi, float), bond_i=new_index[sample.bond_i[b]].astype(np.int32),
+                  bond_j=new_index[sample.bond_j[b]].astype(np.int32), bond_score=sample.bond_score[b],
+                  seed=sample.seed, report={**sample.report, **report})
+
+
 def bond_strengths(sample: Sample, params: MicroParams, floor_fraction: float = 0.01):
     """(B,) per-bond tensile strength = cohesion (Pa): mean + std * score, floored at
     ``floor_fraction`` x mean so no bond is born broken."""

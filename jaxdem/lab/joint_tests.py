@@ -26,6 +26,7 @@ from __future__ import annotations
 import json
 import math
 import time
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -81,19 +82,12 @@ def cylinder_sample(sample: Sample, diameter: float | None = None) -> Sample:
     x = sample.pos - c
     r = sample.radius
     keep = x[:, 0] ** 2 + x[:, 1] ** 2 <= (d / 2 - r) ** 2
-    new_index = -np.ones(sample.n_particles, np.int64)
-    new_index[keep] = np.arange(int(keep.sum()))
-    b = keep[sample.bond_i] & keep[sample.bond_j]
     z_lo = float(np.min(sample.pos[keep, 2] - r[keep]))
     z_hi = float(np.max(sample.pos[keep, 2] + r[keep]))
     box_lo = np.array([c[0] - d / 2, c[1] - d / 2, z_lo])
     box_hi = np.array([c[0] + d / 2, c[1] + d / 2, z_hi])
-    return Sample(pos=sample.pos[keep], radius=r[keep], box_lo=box_lo, box_hi=box_hi,
-                  bond_i=new_index[sample.bond_i[b]].astype(np.int32),
-                  bond_j=new_index[sample.bond_j[b]].astype(np.int32),
-                  bond_score=sample.bond_score[b], seed=sample.seed,
-                  report={**sample.report, "cylinder_diameter_m": d, "cylinder_height_m": z_hi - z_lo,
-                          "particles": int(keep.sum()), "bonds": int(b.sum())})
+    out = genesis.select(sample, keep, box_lo, box_hi, cylinder_diameter_m=d, cylinder_height_m=z_hi - z_lo)
+    return dataclasses.replace(out, report={**out.report, "particles": out.n_particles, "bonds": out.n_bonds})
 
 
 def mid_joint(sample: Sample):

@@ -207,16 +207,11 @@ def disc_sample(sample: Sample, diameter: float | None = None, thickness: float 
     half_height = d / 2 * np.cos(np.radians(flat_angle_deg) / 2)
     keep = ((x[:, 0] ** 2 + x[:, 2] ** 2 <= (d / 2 - r) ** 2) & (np.abs(x[:, 1]) <= t / 2 - r)
             & (np.abs(x[:, 2]) <= half_height - r))
-    new_index = -np.ones(sample.n_particles, np.int64)
-    new_index[keep] = np.arange(int(keep.sum()))
-    b = keep[sample.bond_i] & keep[sample.bond_j]
     z_lo = float(np.min(sample.pos[keep, 2] - r[keep]))
     z_hi = float(np.max(sample.pos[keep, 2] + r[keep]))
     box_lo = np.array([c[0] - d / 2, c[1] - t / 2, z_lo])
     box_hi = np.array([c[0] + d / 2, c[1] + t / 2, z_hi])
-    disc = Sample(pos=sample.pos[keep], radius=r[keep], box_lo=box_lo, box_hi=box_hi,
-                  bond_i=new_index[sample.bond_i[b]].astype(np.int32), bond_j=new_index[sample.bond_j[b]].astype(np.int32),
-                  bond_score=sample.bond_score[b], seed=sample.seed, report={**sample.report, "disc": [d, t]})
+    disc = genesis.select(sample, keep, box_lo, box_hi, disc=[d, t])
     return disc, d, t
 
 
