@@ -41,12 +41,17 @@ def stress_strain(result: LabResult, path) -> Path:
     a.set_ylabel("sigma_1, MPa")
     a.set_title(f"{result.test}: peak {result.summary['peak_MPa']:.2f} MPa")
     a.legend()
-    b.plot(ax_strain, r["broken_tensile"], label="tensile")
-    b.plot(ax_strain, r["broken_shear"], label="shear")
-    b.set_xlabel("axial strain, %")
-    b.set_ylabel("broken bonds")
-    b.legend()
+    _cracks(b, ax_strain, r, "axial strain, %")
     return save_figure(fig, path)
+
+
+def _cracks(ax, x, rows, xlabel: str) -> None:
+    """Broken bonds by mode against ``x`` on ``ax``."""
+    ax.plot(x, rows["broken_tensile"], label="tensile")
+    ax.plot(x, rows["broken_shear"], label="shear")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("broken bonds")
+    ax.legend()
 
 
 def _brazilian(result: LabResult, path) -> Path:
@@ -61,11 +66,7 @@ def _brazilian(result: LabResult, path) -> Path:
     a.set_xlabel("platen closure / D, %")
     a.set_ylabel("2 P / (pi D t), MPa")
     a.set_title(f"brazilian ({s.get('loading', '')}): sigma_t {s['peak_MPa']:.2f} MPa")
-    b.plot(closure, r["broken_tensile"], label="tensile")
-    b.plot(closure, r["broken_shear"], label="shear")
-    b.set_xlabel("platen closure / D, %")
-    b.set_ylabel("broken bonds")
-    b.legend()
+    _cracks(b, closure, r, "platen closure / D, %")
     return save_figure(fig, path)
 
 
