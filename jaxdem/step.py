@@ -163,28 +163,25 @@ def step(state: SimState, model: Model) -> tuple[SimState, StepInfo]:
     n = p.n
 
     joints = state.joints
+    if joints is not None and model.joint is None:
+        raise ValueError("the state has joints but model.joint is None (MicroParams.model sets it)")
+    # Joint history rides with the contact history through rebuilds (same pair keys).
+    carried = state.contacts if joints is None else (state.contacts, joints.history)
+    nlist, carried = neighbours.update(state.nlist, p.pos, p.radius, carried)
+    g = geometry.of_pairs(p.pos, p.vel, p.omega, p.radius, nlist.i, nlist.j, nlist.valid, dt)
     if joints is None:
-        nlist, contact_hist = neighbours.update(state.nlist, p.pos, p.radius, state.contacts)
-        g_c = geometry.of_pairs(p.pos, p.vel, p.omega, p.radius, nlist.i, nlist.j, nlist.valid, dt)
-        f_c, contact_hist = linear_contact.forces(g_c, contact_hist, model.contact)
-        pair_terms = [(g_c, f_c)]
+        f_c, contact_hist = linear_contact.forces(g, carried, model.contact)
     else:
-        if model.joint is None:
-            raise ValueError("the state has joints but model.joint is None (MicroParams.model sets it)")
-        nlist, (contact_hist, joint_hist) = neighbours.update(
-            state.nlist, p.pos, p.radius, (state.contacts, joints.history))
+        contact_hist, joint_hist = carried
         if joints.checking:
             joint_hist = joint_hist.replace(normal=joints_mod.pair_normal(
                 joints_mod.pair_joint(nlist.i, nlist.j, joints.sides), joints.normals))
-        g = geometry.of_pairs(p.pos, p.vel, p.omega, p.radius, nlist.i, nlist.j, nlist.valid, dt)
-        across = jnp.sum(joint_hist.normal**2, -1) > 0.25
-        g_c = g.replace(valid=g.valid & ~across)
-        f_c, contact_hist = linear_contact.forces(g_c, contact_hist, model.contact)
+        g_rock = g.replace(valid=g.valid & ~smooth_joint.assigned(joint_hist))
+        f_c, contact_hist = linear_contact.forces(g_rock, contact_hist, model.contact)
         f_j, joint_hist = smooth_joint.forces(g, joint_hist, model.joint)
         joints = joints.replace(history=joint_hist)
         # One scatter for both laws: each slot carries one of them (the other is zero).
         f_c = f_c.replace(force=f_c.force + f_j.force, energy=f_c.energy + f_j.energy)
-        pair_terms = [(g, f_c)]
 
     b = state.bonds
     g_b = geometry.of_pairs(p.pos, p.vel, p.omega, p.radius, b.i, b.j, jnp.ones(b.i.shape, bool), dt)
@@ -196,7 +193,7 @@ def step(state: SimState, model: Model) -> tuple[SimState, StepInfo]:
     k_w = linear_contact.stiffness(g_w, w_hist, model.wall_contact).translational
     wall_hist = walls_mod.scatter_history(state.wall_contacts, slot, g_w.valid, w_hist)
 
-    force, moment = accumulate(n, pair_terms + [(g_b, f_b)], p.pos)
+    force, moment = accumulate(n, [(g, f_c), (g_b, f_b)], p.pos)
     fw, mw = wall_accumulate(n, g_w, f_w, p.pos)
     force, moment = force + fw, moment + mw
 

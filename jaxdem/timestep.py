@@ -28,7 +28,7 @@ def particle_stiffness(state: SimState, model: Model) -> tuple[jnp.ndarray, jnp.
     if state.joints is not None and model.joint is not None:
         # A pair across a joint carries the joint law instead of the rock contact.
         s_j = smooth_joint.stiffness(g_c, state.joints.history, model.joint)
-        across = jnp.sum(state.joints.history.normal**2, -1) > 0.25
+        across = smooth_joint.assigned(state.joints.history)
         s_c = s_c.replace(translational=jnp.where(across, s_j.translational, s_c.translational),
                           rotational=jnp.where(across, 0.0, s_c.rotational))
     b = state.bonds

@@ -332,8 +332,7 @@ def run_test(
     path = None
     rf = None
     if out is not None:
-        tag = "" if not joint_sets else "_j" + "+".join(
-            f"{js.dip_direction_deg:03.0f}-{js.dip_deg:02.0f}" for js in joint_sets) + (
+        tag = "" if not joint_sets else "_j" + "+".join(js.label.replace("/", "-") for js in joint_sets) + (
             "" if joint_sides_checking else "_noJSC")
         path = Path(out) / f"{kind}_s3-{sigma3_MPa:g}_s2-{sigma2_MPa:g}_N{sample.n_particles}_seed{sample.seed}{tag}.h5"
         rf = ResultFile(path, {"test": kind, "sigma3_MPa": sigma3_MPa, "sigma2_MPa": sigma2_MPa,
@@ -365,7 +364,7 @@ def run_test(
 
         ft = np.asarray(fracture_tensor(joint_sets, sample.box_lo, sample.box_hi))
         summary.update({
-            "joints": "+".join(f"{js.dip_direction_deg:03.0f}/{js.dip_deg:02.0f}" for js in joint_sets),
+            "joints": "+".join(js.label for js in joint_sets),
             "joint_spacing_m": [js.spacing_m for js in joint_sets], "joint_count": [js.count for js in joint_sets],
             "joint_sides_checking": bool(joint_sides_checking),
             "bonds_removed": int(sample.n_bonds - state.bonds.i.shape[0]),

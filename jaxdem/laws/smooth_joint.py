@@ -166,10 +166,15 @@ def _dot(a, b):
     return jnp.sum(a * b, axis=-1)
 
 
+def assigned(history: History) -> jnp.ndarray:
+    """(P,) bool: the slot carries a joint (a unit normal; zero rows: no joint). Where True
+    the step masks the rock contact, and the critical timestep uses this law's stiffness."""
+    return _dot(history.normal, history.normal) > 0.25
+
+
 def _acting(geom: PairGeometry, history: History, params: Params) -> jnp.ndarray:
-    nj = history.normal
     tol = jnp.asarray(params.gap_tolerance, geom.overlap.dtype) * geom.r_min
-    return geom.valid & (_dot(nj, nj) > 0.25) & (geom.overlap > -tol)
+    return geom.valid & assigned(history) & (geom.overlap > -tol)
 
 
 def forces(geom: PairGeometry, history: History, params: Params, *, step=None) -> tuple[PairForces, History]:
