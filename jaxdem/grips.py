@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdem._pytree import pytree_dataclass
+from jaxdem.integrate import local_damping
 from jaxdem.state import Particles
 
 
@@ -87,7 +88,7 @@ def advance(grips: Grips, old: Particles, new: Particles, force: jnp.ndarray, dt
     idx = jnp.where(on, grips.member, g)  # free particles go to a dropped segment
     f_grip = jax.ops.segment_sum(force, idx, num_segments=g + 1)[:g]
     total = f_grip + jnp.where(grips.prescribed, 0.0, grips.load)
-    damped = total - alpha * jnp.abs(total) * jnp.sign(grips.velocity)
+    damped = local_damping(total, grips.velocity, alpha)  # PFC's law on the grip's degrees of freedom
     v_free = grips.velocity + damped * (dt / grips.mass)[:, None]
     vel_g = jnp.where(grips.prescribed, grips.velocity, v_free)
     v_member = vel_g[jnp.maximum(grips.member, 0)]
