@@ -36,10 +36,13 @@ def _done(path: Path) -> list[dict]:
     return [json.loads(l) for l in path.read_text().splitlines()] if path.is_file() else []
 
 
-def _case(path: Path, key: dict, fn) -> dict:
-    for row in _done(path):
-        if all(row.get(k) == v for k, v in key.items()):
-            return row
+def _case(path: Path, key: dict, fn, redo=None) -> dict:
+    """The row of ``key`` in ``path``, measured by ``fn`` and appended if absent (or if
+    ``redo(row)`` says the stored row is stale; the file stays append-only and readers
+    take the last row of a key, see ``_latest``)."""
+    old = _latest([row for row in _done(path) if all(row.get(k) == v for k, v in key.items())])
+    if old and not (redo and redo(old[0])):
+        return old[0]
     t0 = time.perf_counter()
     row = {**key, **fn(), "case_wall_s": time.perf_counter() - t0, "machine": f"{platform.machine()}, 2 cores"}
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -49,9 +52,19 @@ def _case(path: Path, key: dict, fn) -> dict:
     return row
 
 
+def _latest(rows: list[dict]) -> list[dict]:
+    """One row per case (particles, seed, test, protocol): the last one written."""
+    out = {}
+    for r in rows:
+        out[(r.get("particles"), r.get("seed"), r.get("test"), r.get("protocol"), r.get("strain_rate"))] = r
+    return list(out.values())
+
+
 def _uniaxial(sample, **kw):
     s = run_test("uniaxial", sample, **kw).summary
-    return {k: s[k] for k in ("peak_MPa", "E_GPa", "nu", "strain_at_peak", "steps", "wall_s")}
+    # nu_fit: lateral strain from the trimmed affine fit (measure.homogeneous_strain);
+    # rows without it used plain least squares over every particle.
+    return {**{k: s[k] for k in ("peak_MPa", "E_GPa", "nu", "strain_at_peak", "steps", "wall_s")}, "nu_fit": "trimmed"}
 
 
 def rate(args):
@@ -98,6 +111,7 @@ def resolution(args):
                     def fn(sample=sample):
                         return {**_uniaxial(sample), "genesis": _genesis_report(sample)}
                     key = {"particles": n, "seed": seed, "test": "uniaxial"}
+                    redo = (lambda row: "nu_fit" not in row) if args.redo_plain_nu else None
                 else:
                     def fn(sample=sample):
                         b = run_test("brazilian", sample).summary
@@ -107,15 +121,16 @@ def resolution(args):
                                 "cracks_shear": b["cracks_shear"], "loading_ended_by": b["loading_ended_by"],
                                 "flat_angle_deg": b.get("flat_angle_deg"), "genesis": _genesis_report(sample)}
                     key = {"particles": n, "seed": seed, "test": "brazilian", "protocol": BRAZILIAN_PROTOCOL}
+                    redo = None
                 # sample_s: genesis time on a cache miss (else the load time), for the first test run
-                _case(path, key, lambda fn=fn, load_s=load_s: {**fn(), "sample_s": load_s})
+                _case(path, key, lambda fn=fn, load_s=load_s: {**fn(), "sample_s": load_s}, redo)
                 load_s = 0.0
     resolution_chart(path)
     print(resolution_table(path))
 
 
 def resolution_chart(path: Path = RESULTS / "resolution.jsonl") -> None:
-    rows = _done(path)  # chart every case measured so far, not only this invocation's
+    rows = _latest(_done(path))  # chart every case measured so far, not only this invocation's
     uni = [r for r in rows if r.get("test") == "uniaxial"]
     bra = [r for r in rows if r.get("test") == "brazilian" and r.get("protocol") == BRAZILIAN_PROTOCOL]
     fig, axes = plt.subplots(1, 5, figsize=(22, 4.2))
@@ -154,7 +169,7 @@ def resolution_chart(path: Path = RESULTS / "resolution.jsonl") -> None:
 
 def resolution_table(path: Path = RESULTS / "resolution.jsonl") -> str:
     """Markdown table of the resolution study: per N, the median and range over seeds."""
-    rows = _done(path)
+    rows = _latest(_done(path))
     uni = [r for r in rows if r.get("test") == "uniaxial"]
     bra = [r for r in rows if r.get("test") == "brazilian" and r.get("protocol") == BRAZILIAN_PROTOCOL]
 
@@ -186,7 +201,7 @@ def cost_estimate(n_target: int = 103663, path: Path = RESULTS / "resolution.jso
     """Cost of a test at ``n_target`` particles: steps from a power-law fit of the exact step
     counts of the study (N^(1/3) expected: dt ~ R at a fixed strain rate) times the cost
     per step from a power-law fit of benchmarks/results/engine_scaling.jsonl (quiet machine)."""
-    rows = _done(path)
+    rows = _latest(_done(path))
     eng = _quiet_engine_rows()
     if not eng:
         return "no engine_scaling.jsonl"
@@ -290,6 +305,8 @@ def main():
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--tests", nargs="+", choices=["uniaxial", "brazilian"], default=["uniaxial", "brazilian"])
     ap.add_argument("--rates", type=float, nargs="+", default=[0.02, 0.05, 0.1, 0.2, 0.5, 1.0])
+    ap.add_argument("--redo-plain-nu", action="store_true",
+                    help="resolution: rerun uniaxial cases whose nu came from the untrimmed fit")
     ap.add_argument("--safeties", type=float, nargs="+", default=[0.3, 0.5, 0.8, 0.95])
     args = ap.parse_args()
     FIGS.mkdir(parents=True, exist_ok=True)

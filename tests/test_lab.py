@@ -57,6 +57,28 @@ def test_homogeneous_strain_recovers_an_affine_map():
     assert np.allclose(measure.homogeneous_strain(x, y), eps, atol=1e-12)
 
 
+def test_homogeneous_strain_ignores_a_thrown_off_particle():
+    # Affine field plus small non-affine noise; one particle thrown 60x the sample's
+    # displacement away (a surface particle whose last bond broke).
+    rng = np.random.default_rng(1)
+    x = rng.uniform(0, 0.16, (2000, 3))
+    eps = np.diag([-0.0007, -0.0007, 0.003])
+    y = x - x @ eps.T + rng.normal(0, 2e-6, x.shape)
+    y_out = y.copy()
+    y_out[7] += [6.5e-3, 0.0, 0.0]
+    plain = measure.homogeneous_strain(x, y_out, trim_mads=np.inf)
+    trimmed = measure.homogeneous_strain(x, y_out)
+    clean = measure.homogeneous_strain(x, y, trim_mads=np.inf)
+    assert abs(plain[0, 0] - eps[0, 0]) > 5e-5  # least squares is dragged off by one particle
+    assert np.allclose(trimmed, clean, atol=2e-6)  # the trimmed fit is not
+    assert np.allclose(trimmed, eps, atol=1e-5)
+
+
+def test_homogeneous_strain_rejects_bad_shapes():
+    with pytest.raises(ValueError, match="homogeneous_strain"):
+        measure.homogeneous_strain(np.zeros((5, 2)), np.zeros((5, 2)))
+
+
 def test_mohr_coulomb_fit_recovers_c_and_phi():
     c, phi = 2.0, np.radians(22.0)
     q = (1 + np.sin(phi)) / (1 - np.sin(phi))

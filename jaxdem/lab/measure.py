@@ -4,16 +4,43 @@ from __future__ import annotations
 import numpy as np
 
 
-def homogeneous_strain(pos0: np.ndarray, pos: np.ndarray) -> np.ndarray:
-    """(3, 3) small-strain tensor (compression positive) of the best-fit affine map
-    u = H x + c of the particle displacements (least squares over all particles).
+# Trimmed affine fit: a particle whose residual exceeds median + TRIM_MADS x (scaled MAD)
+# of the kept particles' residuals is left out, and the fit repeated.
+TRIM_MADS = 6.0
 
-    Used where a face is free (no wall to measure), e.g. lateral strain in a uniaxial test.
+
+def homogeneous_strain(pos0: np.ndarray, pos: np.ndarray, trim_mads: float = TRIM_MADS,
+                       max_rounds: int = 5) -> np.ndarray:
+    """(3, 3) small-strain tensor (compression positive) of the best-fit affine map
+    u = H x + c of the particle displacements, robust to a few particles that do not
+    follow the sample (a surface particle whose last bond broke and that was thrown off).
+
+    Least squares over all particles, then trimmed: particles whose residual |u - H x - c|
+    exceeds median + ``trim_mads`` x 1.4826 MAD of the kept particles' residuals (plus
+    1e-9 of the rms displacement, so an exactly affine field drops nobody) are left out
+    and the fit repeated, at most ``max_rounds`` times. One thrown-off particle of 2,000
+    moved 6.5 mm against the sample's 0.1 mm and took the least-squares lateral strain,
+    hence nu, from 0.22 to 0.31; the trimmed fit gives 0.220 for trim_mads from 4 to 12.
+    ``trim_mads`` = inf: plain least squares. Used where a face is free (no wall to
+    measure), e.g. lateral strain in a uniaxial test.
     """
     x = np.asarray(pos0, float)
     u = np.asarray(pos, float) - x
-    a = np.hstack([x - x.mean(0), np.ones((x.shape[0], 1))])
-    h, *_ = np.linalg.lstsq(a, u, rcond=None)
+    if x.ndim != 2 or x.shape[1] != 3 or u.shape != x.shape:
+        raise ValueError(f"homogeneous_strain: positions must be two (N, 3) arrays, got {x.shape} and {u.shape}")
+    keep = np.ones(x.shape[0], bool)
+    floor = 1e-9 * np.sqrt(np.mean(np.sum((u - u.mean(0)) ** 2, axis=1)))
+    for _ in range(max_rounds):
+        centre = x[keep].mean(0)
+        h, *_ = np.linalg.lstsq(np.hstack([x[keep] - centre, np.ones((keep.sum(), 1))]), u[keep], rcond=None)
+        if not np.isfinite(trim_mads):
+            break
+        r = np.linalg.norm(u - np.hstack([x - centre, np.ones((x.shape[0], 1))]) @ h, axis=1)
+        med = np.median(r[keep])
+        new = r <= med + trim_mads * 1.4826 * np.median(np.abs(r[keep] - med)) + floor
+        if np.array_equal(new, keep) or new.sum() < 4:
+            break
+        keep = new
     grad = h[:3].T  # du_i/dx_j
     return -0.5 * (grad + grad.T)
 
