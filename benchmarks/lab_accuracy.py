@@ -238,9 +238,10 @@ def cost_estimate(n_target: int = 103663, path: Path = RESULTS / "resolution.jso
 
 
 def _quiet_engine_rows() -> list[dict]:
-    """engine_scaling.jsonl rows measured on a quiet machine (rows that record a 1-minute
-    load average of 2 or more were taken under load and are left out)."""
-    return [r for r in _done(RESULTS / "engine_scaling.jsonl") if r.get("load1", 0.0) < 2.0]
+    """engine_scaling.jsonl rows measured on a quiet machine: rows that record a 1-minute
+    load average below 2 (rows without one predate the engine's speed-ups, rows at a load
+    of 2 or more were taken under load: both are left out)."""
+    return [r for r in _done(RESULTS / "engine_scaling.jsonl") if r.get("load1") is not None and r["load1"] < 2.0]
 
 
 def _cost_model(rows: list[dict], overhead: float = 1.2):
