@@ -50,6 +50,9 @@ def main():
     ap.add_argument("--one-core", action="store_true")
     ap.add_argument("--top", type=int, default=25)
     a = ap.parse_args()
+    for name in ("particles", "steps", "top"):
+        if getattr(a, name) < 1:
+            ap.error(f"--{name} must be at least 1, got {getattr(a, name)}")
     dump = tempfile.mkdtemp(prefix="jaxdem-hlo-")
     trace_dir = tempfile.mkdtemp(prefix="jaxdem-trace-")
     flags = f"--xla_dump_to={dump} --xla_dump_hlo_as_text"

@@ -40,9 +40,9 @@ def _case(path: Path, key: dict, fn, redo=None) -> dict:
     """The row of ``key`` in ``path``, measured by ``fn`` and appended if absent (or if
     ``redo(row)`` says the stored row is stale; the file stays append-only and readers
     take the last row of a key, see ``_latest``)."""
-    old = _latest([row for row in _done(path) if all(row.get(k) == v for k, v in key.items())])
-    if old and not (redo and redo(old[0])):
-        return old[0]
+    matches = [row for row in _done(path) if all(row.get(k) == v for k, v in key.items())]
+    if matches and not (redo and redo(matches[-1])):
+        return matches[-1]
     t0 = time.perf_counter()
     row = {**key, **fn(), "case_wall_s": time.perf_counter() - t0, "machine": f"{platform.machine()}, 2 cores"}
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -31,11 +31,11 @@ def homogeneous_strain(pos0: np.ndarray, pos: np.ndarray, trim_mads: float = TRI
     keep = np.ones(x.shape[0], bool)
     floor = 1e-9 * np.sqrt(np.mean(np.sum((u - u.mean(0)) ** 2, axis=1)))
     for _ in range(max_rounds):
-        centre = x[keep].mean(0)
-        h, *_ = np.linalg.lstsq(np.hstack([x[keep] - centre, np.ones((keep.sum(), 1))]), u[keep], rcond=None)
+        a = np.hstack([x - x[keep].mean(0), np.ones((x.shape[0], 1))])
+        h, *_ = np.linalg.lstsq(a[keep], u[keep], rcond=None)
         if not np.isfinite(trim_mads):
             break
-        r = np.linalg.norm(u - np.hstack([x - centre, np.ones((x.shape[0], 1))]) @ h, axis=1)
+        r = np.linalg.norm(u - a @ h, axis=1)
         med = np.median(r[keep])
         new = r <= med + trim_mads * 1.4826 * np.median(np.abs(r[keep] - med)) + floor
         if np.array_equal(new, keep) or new.sum() < 4:
