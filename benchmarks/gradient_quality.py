@@ -52,11 +52,14 @@ def states(seeds, strength_mean, platen_speed):
     pair_cap = max(st.nlist.capacity for st in sts)
     cand_cap = max(st.nlist.candidate_capacity for st in sts)
     wall_cap = max(st.walls.capacity for st in sts)
+    excl_width = max(st.nlist.exclude.shape[1] for st in sts)
     out = []
     for st in sts:
         pp, w = st.particles, st.walls
+        table = np.pad(np.asarray(st.nlist.exclude), ((0, 0), (0, excl_width - st.nlist.exclude.shape[1])),
+                       constant_values=-1)
         nl = neighbours.allocate(pp.pos, pp.radius, float(st.nlist.skin), w.position[0::2], w.position[1::2],
-                                 pair_capacity=pair_cap, candidate_capacity=cand_cap)
+                                 pair_capacity=pair_cap, candidate_capacity=cand_cap, exclude=table)
         out.append(st.replace(nlist=nl, contacts=jax.tree_util.tree_map(
             lambda a: jnp.zeros((pair_cap,) + a.shape[1:], a.dtype), st.contacts),
             walls=walls_mod.with_capacity(w, wall_cap)))

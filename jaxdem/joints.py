@@ -125,10 +125,13 @@ def install(state, planes: tuple[jax.Array, jax.Array], checking: bool = True):
     keep = np.asarray(pair_joint(b.i, b.j, s)) < 0
     removed = int((~keep).sum())
     if removed:
+        from jaxdem.step import with_bonds
+
         idx = jnp.asarray(np.flatnonzero(keep))
-        b = jax.tree_util.tree_map(lambda a: a[idx], b)
+        # The freed pairs join the neighbour list (it excludes bonded pairs only).
+        state = with_bonds(state, jax.tree_util.tree_map(lambda a: a[idx], b))
     nl = state.nlist
     normal = pair_normal(jnp.where(nl.valid, pair_joint(nl.i, nl.j, s), -1), normals)
     joints = Joints(normals=normals, sides=s, history=smooth_joint.init_history(nl.i.shape[0], dtype, normal),
                     checking=bool(checking))
-    return state.replace(bonds=b, joints=joints), removed
+    return state.replace(joints=joints), removed

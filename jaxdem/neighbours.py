@@ -27,6 +27,11 @@ searches, then sorted by key.
 
 Per-pair history (shear forces, bond state: any pytree with leading axis P) follows
 the pairs across rebuilds by key (``remap_history``).
+
+Excluded pairs (LAMMPS's "special bonds"): pairs named in ``exclude`` are never put in
+the list, however close. The engine excludes its bonded pairs, whose contact law runs in
+the bond's own slot for the whole run (``jaxdem.step.Bonds``), so each pair is evaluated
+once and the list holds only the unbonded candidates.
 """
 from __future__ import annotations
 
@@ -64,6 +69,9 @@ class NeighbourList:
       cell_size:       (3,) m       cell edge lengths
       peak_pairs:      () int32     most pairs any build has found since allocation
       peak_candidates: () int32     most candidates any build found for one particle
+      exclude:         (N, X) int32 partners of each particle that never enter the list
+                                    (both directions; -1 pads; X = 0: none), see
+                                    ``exclusion_table``
       grid_dims:          static (nx, ny, nz) cells
       candidate_capacity: static int, candidate slots per particle (the particles in
                           its own and 13 forward neighbour cells; plays the part of a
@@ -83,6 +91,7 @@ class NeighbourList:
     cell_size: jnp.ndarray
     peak_pairs: jnp.ndarray
     peak_candidates: jnp.ndarray
+    exclude: jnp.ndarray
     grid_dims: tuple = static_field()
     candidate_capacity: int = static_field()
 
@@ -164,7 +173,29 @@ def _nth_candidate(lo, hi, m):
     return index, real, start
 
 
-def _scan_pairs(pos, radius, skin, origin, cell_size, dims, cap):
+def exclusion_table(n: int, i, j) -> np.ndarray:
+    """(N, X) int32 table of excluded partners from pairs ``i``, ``j`` (each (E,) int, host side).
+
+    Row k lists every particle paired with k (either way round), -1 padded; X is the most
+    partners of any particle (0 when there are no pairs).
+    """
+    i, j = np.asarray(i, np.int64).ravel(), np.asarray(j, np.int64).ravel()
+    if i.shape != j.shape:
+        raise ValueError(f"exclusion_table: i and j differ in length ({i.size} and {j.size})")
+    if i.size and (min(i.min(), j.min()) < 0 or max(i.max(), j.max()) >= n or np.any(i == j)):
+        raise ValueError(f"exclusion_table: pairs must join two different particles of 0..{n - 1}")
+    a, b = np.concatenate([i, j]), np.concatenate([j, i])
+    order = np.lexsort((b, a))
+    a, b = a[order], b[order]
+    count = np.bincount(a, minlength=n)
+    width = int(count.max()) if a.size else 0
+    table = np.full((n, width), -1, np.int32)
+    rank = np.arange(a.size) - np.repeat(np.cumsum(count) - count, count)
+    table[a, rank] = b
+    return table
+
+
+def _scan_pairs(pos, radius, skin, origin, cell_size, dims, cap, exclude):
     """Up to ``cap`` candidates per particle in its half shell, tested against the cutoff.
 
     Returns (order (N,) cell-sorted particle indices, lo, hi (N, 5) its runs,
@@ -180,6 +211,9 @@ def _scan_pairs(pos, radius, skin, origin, cell_size, dims, cap):
     dx, dy, dz = x[other] - x[:, None], y[other] - y[:, None], z[other] - z[:, None]
     cut = rs[:, None] + rs[other] + skin
     close = real & (dx * dx + dy * dy + dz * dz < cut * cut)
+    if exclude.shape[1]:
+        partners = exclude[order]  # (N, X) original indices
+        close = close & ~jnp.any(order[other][:, :, None] == partners[:, None, :], axis=-1)
     return order, lo, hi, close, jnp.max(count).astype(jnp.int32)
 
 
@@ -210,14 +244,14 @@ def _select_bit(word, rank):
 def build(nl: NeighbourList, pos: jnp.ndarray, radius: jnp.ndarray) -> NeighbourList:
     """Rebuild the list at ``pos`` (N, 3) m with ``radius`` (N,) m, same capacities.
 
-    Every pair with distance < R_i + R_j + skin is counted (``n_pairs``); if they fit,
+    Every pair with distance < R_i + R_j + skin and not excluded is counted (``n_pairs``); if they fit,
     all fill the slots, otherwise P of them do and ``overflow`` is set (it stays set).
     Cost and memory are O(N * candidate_capacity).
     """
     n = pos.shape[0]
     cap_p = nl.capacity
     order, lo, hi, close, most = _scan_pairs(
-        pos, radius, nl.skin, nl.origin, nl.cell_size, nl.grid_dims, nl.candidate_capacity
+        pos, radius, nl.skin, nl.origin, nl.cell_size, nl.grid_dims, nl.candidate_capacity, nl.exclude
     )
     # Compaction without a scatter or a long prefix sum: the close flags are packed
     # into bit words; slot k finds its row by a binary search on the row counts, then
@@ -291,9 +325,20 @@ def remap_history(old_nl: NeighbourList, new_nl: NeighbourList, history):
             raise ValueError(
                 f"remap_history: history leaf of shape {jnp.shape(leaf)} lacks leading axis P = {p_old}"
             )
-    k_old, k_new = pair_keys(old_nl), pair_keys(new_nl)
-    at = jnp.minimum(jnp.searchsorted(k_old, k_new), p_old - 1)
-    found = new_nl.valid & (k_old[at] == k_new)
+    return history_by_key(pair_keys(old_nl), history, pair_keys(new_nl), new_nl.valid)
+
+
+def history_by_key(keys, history, want, want_valid):
+    """Per-pair history looked up by pair key: for each of ``want`` (Q,) int64 keys (where
+    ``want_valid`` (Q,) bool), the row of ``history`` (leaves with leading axis K) whose key
+    in ``keys`` (K,) int64, sorted ascending, matches; zeros where none does. Jit-able.
+    """
+    k = keys.shape[0]
+    if k == 0:
+        return jax.tree_util.tree_map(
+            lambda leaf: jnp.zeros((want.shape[0],) + jnp.shape(leaf)[1:], jnp.asarray(leaf).dtype), history)
+    at = jnp.minimum(jnp.searchsorted(keys, want), k - 1)
+    found = want_valid & (keys[at] == want)
 
     def carry(leaf):
         leaf = jnp.asarray(leaf)
@@ -356,34 +401,35 @@ def _most_candidates(pos, origin, cell, dims):
 
 
 @functools.partial(jax.jit, static_argnames=("dims", "cap"))
-def _count_pairs(pos, radius, skin, origin, cell, dims, cap):
-    return jnp.sum(_scan_pairs(pos, radius, skin, origin, cell, dims, cap)[3], dtype=jnp.int32)
+def _count_pairs(pos, radius, skin, origin, cell, dims, cap, exclude):
+    return jnp.sum(_scan_pairs(pos, radius, skin, origin, cell, dims, cap, exclude)[3], dtype=jnp.int32)
 
 
 class _Sizer:
     """Host-side counts for one configuration in the list's dtype."""
 
-    def __init__(self, pos, radius, skin, origin, cell, dims):
+    def __init__(self, pos, radius, skin, origin, cell, dims, exclude):
         dt = pos.dtype
         self.args = (jnp.asarray(pos), jnp.asarray(radius, dt), jnp.asarray(skin, dt))
         self.grid = (jnp.asarray(origin, dt), jnp.asarray(cell, dt))
         self.dims = dims
+        self.exclude = jnp.asarray(exclude, jnp.int32)
 
     def most_candidates(self) -> int:
         return int(_most_candidates(self.args[0], *self.grid, self.dims))
 
     def pairs(self, cap: int) -> int:
-        return int(_count_pairs(*self.args, *self.grid, self.dims, cap))
+        return int(_count_pairs(*self.args, *self.grid, self.dims, cap, self.exclude))
 
 
-def _new_list(pos, radius, skin, origin, cell, dims, cand_cap, pair_cap) -> NeighbourList:
+def _new_list(pos, radius, skin, origin, cell, dims, cand_cap, pair_cap, exclude) -> NeighbourList:
     dt = pos.dtype
     template = NeighbourList(
         i=jnp.zeros(pair_cap, jnp.int32), j=jnp.zeros(pair_cap, jnp.int32),
         valid=jnp.zeros(pair_cap, bool), n_pairs=jnp.int32(0), overflow=jnp.array(False),
         ref_pos=jnp.asarray(pos), ref_radius=jnp.asarray(radius, dt), skin=jnp.asarray(skin, dt),
         origin=jnp.asarray(origin, dt), cell_size=jnp.asarray(cell, dt),
-        peak_pairs=jnp.int32(0), peak_candidates=jnp.int32(0),
+        peak_pairs=jnp.int32(0), peak_candidates=jnp.int32(0), exclude=jnp.asarray(exclude, jnp.int32),
         grid_dims=dims, candidate_capacity=int(cand_cap),
     )
     return build(template, jnp.asarray(pos), jnp.asarray(radius, dt))
@@ -400,6 +446,7 @@ def allocate(
     max_radius: float | None = None,
     pair_capacity: int | None = None,
     candidate_capacity: int | None = None,
+    exclude=None,
 ) -> NeighbourList:
     """Size and build a list on the host (not jitted).
 
@@ -413,6 +460,8 @@ def allocate(
         counts of this configuration.
       max_radius: m, size the cells for radii that will grow up to this (genesis).
       pair_capacity, candidate_capacity: exact capacities instead of the sized ones.
+      exclude: optional (i, j) pair index arrays (E,) never to list (the bonded pairs), or an
+        ``exclusion_table`` already made.
     """
     pos, radius = _host_inputs(pos, radius, "allocate")
     if not (np.isfinite(skin) and skin >= 0):
@@ -427,18 +476,26 @@ def allocate(
             raise ValueError(f"allocate: {name} must be a positive integer, got {v!r}")
     if not jax.config.jax_enable_x64:
         raise ValueError("allocate: pair keys need int64: import jaxdem (it enables x64) first")
+    if exclude is None:
+        table = np.zeros((len(pos), 0), np.int32)
+    elif isinstance(exclude, tuple):
+        table = exclusion_table(len(pos), *exclude)
+    else:
+        table = np.asarray(exclude, np.int32)
+        if table.ndim != 2 or table.shape[0] != len(pos):
+            raise ValueError(f"allocate: exclude table must have shape ({len(pos)}, X), got {table.shape}")
     r_cut = max(float(radius.max()), float(max_radius or 0.0))
     lo = np.minimum(lo, pos.min(axis=0))
     hi = np.maximum(hi, pos.max(axis=0))
     dims, cell = _grid(lo, hi, 2.0 * r_cut + skin, len(pos))
-    sizer = _Sizer(pos, radius, skin, lo, cell, dims)
+    sizer = _Sizer(pos, radius, skin, lo, cell, dims, table)
     if candidate_capacity:
         c_cap = int(candidate_capacity)
     else:
         most = sizer.most_candidates()
         c_cap = max(math.ceil(capacity_factor * most), most + 1)
     p_cap = int(pair_capacity) if pair_capacity else max(math.ceil(capacity_factor * sizer.pairs(c_cap)), 16)
-    return _new_list(pos, radius, skin, lo, cell, dims, c_cap, p_cap)
+    return _new_list(pos, radius, skin, lo, cell, dims, c_cap, p_cap, table)
 
 
 def grow(nl: NeighbourList, pos, radius, factor: float = 2.0) -> NeighbourList:
@@ -468,7 +525,7 @@ def grow(nl: NeighbourList, pos, radius, factor: float = 2.0) -> NeighbourList:
         origin = np.minimum(origin, pos.min(axis=0))
         dims, cell = _grid(origin, hi, cutoff, len(pos))
         changed = True
-    sizer = _Sizer(pos, radius, skin, origin, cell, dims)
+    sizer = _Sizer(pos, radius, skin, origin, cell, dims, nl.exclude)
     # Peaks from another grid do not apply to a redrawn one.
     need_c = max(0 if changed else int(nl.peak_candidates), sizer.most_candidates())
     if need_c > c_cap:
@@ -478,11 +535,12 @@ def grow(nl: NeighbourList, pos, radius, factor: float = 2.0) -> NeighbourList:
         p_cap, changed = math.ceil(factor * need_p), True
     if not changed:  # the shortfall is not visible from here (e.g. a list from before it)
         p_cap, c_cap = math.ceil(factor * p_cap), math.ceil(factor * c_cap)
-    return _new_list(pos, radius, skin, origin, cell, dims, c_cap, p_cap)
+    return _new_list(pos, radius, skin, origin, cell, dims, c_cap, p_cap, nl.exclude)
 
 
-def brute_force_pairs(pos, radius, skin: float) -> set[tuple[int, int]]:
-    """Reference: every (i, j), i < j, with distance < R_i + R_j + skin, in float64 numpy.
+def brute_force_pairs(pos, radius, skin: float, exclude=None) -> set[tuple[int, int]]:
+    """Reference: every (i, j), i < j, with distance < R_i + R_j + skin, in float64 numpy,
+    less the pairs of ``exclude`` ((i, j) arrays, either order).
 
     O(N^2) time, blocks of rows keep memory O(N); for tests.
     """
@@ -497,4 +555,7 @@ def brute_force_pairs(pos, radius, skin: float) -> set[tuple[int, int]]:
         rows = np.arange(start, stop)[:, None]
         ii, jj = np.nonzero((d2 < cut * cut) & (np.arange(len(pos))[None, :] > rows))
         out.update(zip((ii + start).tolist(), jj.tolist()))
+    if exclude is not None:
+        a, b = (np.asarray(x).ravel().tolist() for x in exclude)
+        out -= {(min(p, q), max(p, q)) for p, q in zip(a, b)}
     return out

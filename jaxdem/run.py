@@ -21,7 +21,7 @@ import numpy as np
 from jaxdem import neighbours
 from jaxdem import walls as walls_mod
 from jaxdem._pytree import pytree_dataclass
-from jaxdem.step import Model, SimState, StepInfo, step
+from jaxdem.step import Model, SimState, StepInfo, check_exclusion, step
 
 
 class InstabilityError(RuntimeError):
@@ -190,6 +190,7 @@ def run(
     if n_steps < 0 or record_every < 1 or chunk_records < 1:
         raise ValueError(f"need n_steps >= 0, record_every >= 1, chunk_records >= 1; got "
                          f"{n_steps}, {record_every}, {chunk_records}")
+    check_exclusion(state)
     if check_timestep:
         from jaxdem.timestep import critical_timestep  # timestep imports step, as run does
 

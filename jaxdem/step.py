@@ -1,9 +1,12 @@
 """One DEM timestep as a visible pipeline (collider, geometry, laws, walls, integrator).
 
-    nlist, hist = neighbours.update(...)        # fixed capacity, overflow flag, history remapped by key
+    nlist, hist = neighbours.update(...)        # unbonded candidate pairs: fixed capacity, overflow
+                                                # flag, history remapped by key
     geom        = geometry.of_pairs(...)        # every candidate pair of the neighbour list
     f_contact   = linear_contact.forces(...)    # every touching pair not across a joint
     f_joint     = smooth_joint.forces(...)      # pairs across a joint (joint sides checking)
+    geom_b      = geometry.of_pairs(...)        # the bonded pairs (fixed slots, for the whole run)
+    f_contact_b = linear_contact.forces(...)    # their contact, in parallel with the bond
     f_bond      = parallel_bond.forces(...)     # the bonds installed at genesis
     f_wall      = linear_contact.forces(...)    # sphere-wall pairs
     F, M        = accumulate(...)               # one scatter-add per quantity
@@ -30,11 +33,23 @@ from jaxdem.state import Particles
 
 @pytree_dataclass
 class Bonds:
-    """Parallel bonds installed at genesis: a fixed list of B pairs (i < j) with their history."""
+    """Parallel bonds installed at genesis: a fixed list of B pairs (i < j) with their history.
+
+    A bonded pair keeps its slot for the whole run, broken or not, and its linear contact
+    (acting in parallel with the bond, and alone after the break) is evaluated there:
+    the neighbour list excludes the bonded pairs (``NeighbourList.exclude``), so one
+    geometry and one scatter row serve both laws of the pair.
+
+    i, j:    (B,) int32 particle indices
+    history: parallel_bond.History (B)
+    contact: linear_contact.History (B), the contact's shear history (None: zero, filled
+             in by ``init_state``)
+    """
 
     i: jnp.ndarray
     j: jnp.ndarray
     history: parallel_bond.History
+    contact: linear_contact.History | None = None
 
 
 @pytree_dataclass
@@ -86,7 +101,7 @@ class SimState:
 
     particles:     Particles (N)
     walls:         Walls (6)
-    nlist:         NeighbourList (capacity P)
+    nlist:         NeighbourList (capacity P) of the unbonded pairs
     contacts:      linear_contact.History (P), keyed by the neighbour-list pair
     wall_contacts: linear_contact.History (6 N), sphere-wall shear history
     bonds:         Bonds (B)
@@ -157,6 +172,36 @@ def wall_accumulate(n: int, g: PairGeometry, f: PairForces, pos: jnp.ndarray):
     return force, moment
 
 
+def check_bonds_excluded(bonds: Bonds, nlist: neighbours.NeighbourList) -> None:
+    """Raise ValueError unless the list can exclude the bonded pairs (trace time, shapes only).
+
+    A list made without ``exclude`` would also hold the bonded pairs and their contact
+    would be counted twice. ``check_exclusion`` compares the pairs themselves (host side).
+    """
+    if bonds.contact is None:
+        raise ValueError("Bonds.contact is None: build the state with init_state (it fills the bonded "
+                         "pairs' contact history)")
+    if bonds.i.shape[0] and nlist.exclude.shape[1] == 0:
+        raise ValueError(f"the neighbour list excludes no pairs but the state has {bonds.i.shape[0]} bonds: "
+                         "allocate it with exclude=(bonds.i, bonds.j)")
+
+
+def check_exclusion(state: SimState) -> None:
+    """Host-side check that the neighbour list excludes exactly the bonded pairs (ValueError)."""
+    b = state.bonds
+    want = neighbours.exclusion_table(state.particles.n, np.asarray(b.i), np.asarray(b.j))
+    got = np.asarray(state.nlist.exclude)
+    width = max(want.shape[1], got.shape[1])
+
+    def canonical(t):  # rows sorted, padding last, same width
+        t = np.sort(np.where(t < 0, np.iinfo(np.int32).max, t), axis=1)
+        return np.pad(t, ((0, 0), (0, width - t.shape[1])), constant_values=np.iinfo(np.int32).max)
+
+    if got.shape[0] != want.shape[0] or not np.array_equal(canonical(got), canonical(want)):
+        raise ValueError("the neighbour list's excluded pairs are not the state's bonded pairs: rebuild it "
+                         "with neighbours.allocate(..., exclude=(bonds.i, bonds.j)) or init_state")
+
+
 def step(state: SimState, model: Model) -> tuple[SimState, StepInfo]:
     """Advance the whole system by one timestep ``model.dt``. Pure and jit-able."""
     p, dt = state.particles, model.dt
@@ -184,8 +229,12 @@ def step(state: SimState, model: Model) -> tuple[SimState, StepInfo]:
         f_c = f_c.replace(force=f_c.force + f_j.force, energy=f_c.energy + f_j.energy)
 
     b = state.bonds
+    check_bonds_excluded(b, state.nlist)
     g_b = geometry.of_pairs(p.pos, p.vel, p.omega, p.radius, b.i, b.j, jnp.ones(b.i.shape, bool), dt)
+    f_bc, bond_contact_hist = linear_contact.forces(g_b, b.contact, model.contact)
     f_b, bond_hist = parallel_bond.forces(g_b, b.history, model.bond, step=state.step)
+    # Both laws of a bonded pair act at the same contact point: one row each in the scatter.
+    f_pair = f_b.replace(force=f_b.force + f_bc.force)
 
     g_w, slot = walls_mod.of_spheres(p, state.walls, dt)
     w_hist = walls_mod.gather_history(state.wall_contacts, slot, g_w.valid)
@@ -193,7 +242,7 @@ def step(state: SimState, model: Model) -> tuple[SimState, StepInfo]:
     k_w = linear_contact.stiffness(g_w, w_hist, model.wall_contact).translational
     wall_hist = walls_mod.scatter_history(state.wall_contacts, slot, g_w.valid, w_hist)
 
-    force, moment = accumulate(n, [(g, f_c), (g_b, f_b)], p.pos)
+    force, moment = accumulate(n, [(g, f_c), (g_b, f_pair)], p.pos)
     fw, mw = wall_accumulate(n, g_w, f_w, p.pos)
     force, moment = force + fw, moment + mw
 
@@ -211,15 +260,16 @@ def step(state: SimState, model: Model) -> tuple[SimState, StepInfo]:
     w_mid = 0.5 * (p.omega + new_p.omega)
     ke = 0.5 * jnp.sum(p.mass * jnp.sum(v_mid**2, -1)) + 0.5 * jnp.sum(p.inertia * jnp.sum(w_mid**2, -1))
     contact_mag = (
-        jnp.sum(geometry.safe_norm(f_c.force)) * 2 + jnp.sum(geometry.safe_norm(f_b.force)) * 2
-        + jnp.sum(geometry.safe_norm(f_w.force))
+        jnp.sum(geometry.safe_norm(f_c.force)) * 2 + jnp.sum(geometry.safe_norm(f_bc.force)) * 2
+        + jnp.sum(geometry.safe_norm(f_b.force)) * 2 + jnp.sum(geometry.safe_norm(f_w.force))
     )
-    n_contacts = 2 * jnp.sum(f_c.energy > 0) + 2 * jnp.sum(f_b.energy > 0) + jnp.sum(f_w.energy > 0)
+    n_contacts = (2 * jnp.sum(f_c.energy > 0) + 2 * jnp.sum(f_bc.energy > 0) + 2 * jnp.sum(f_b.energy > 0)
+                  + jnp.sum(f_w.energy > 0))
     mean_contact = contact_mag / jnp.maximum(n_contacts, 1)
     mean_net = jnp.mean(geometry.safe_norm(force))
     info = StepInfo(
         kinetic_energy=ke,
-        contact_energy=jnp.sum(f_c.energy) + jnp.sum(f_w.energy),
+        contact_energy=jnp.sum(f_c.energy) + jnp.sum(f_bc.energy) + jnp.sum(f_w.energy),
         bond_energy=jnp.sum(f_b.energy),
         unbalanced_ratio=mean_net / jnp.maximum(mean_contact, 1e-300),
         max_step_disp=jnp.max(geometry.safe_norm(new_p.pos - p.pos)),
@@ -227,10 +277,34 @@ def step(state: SimState, model: Model) -> tuple[SimState, StepInfo]:
     )
     new_state = state.replace(
         particles=new_p, walls=new_w, nlist=nlist, contacts=contact_hist, wall_contacts=wall_hist,
-        bonds=b.replace(history=bond_hist), step=state.step + 1, time=state.time + dt,
+        bonds=b.replace(history=bond_hist, contact=bond_contact_hist), step=state.step + 1, time=state.time + dt,
         joints=joints, grips=grips,
     )
     return new_state, info
+
+
+def with_bonds(state: SimState, bonds: Bonds, capacity_factor: float = 1.5) -> SimState:
+    """The state with another set of bonds (host side, e.g. after removing the bonds that
+    cross a joint): a new neighbour list that excludes exactly these pairs, and the contact
+    shear history of every pair, bonded or not, carried over by pair key."""
+    p = state.particles
+    n = p.n
+    nl, b = state.nlist, state.bonds
+    key = lambda i, j: np.asarray(i, np.int64) * n + np.asarray(j, np.int64)
+    valid = np.asarray(nl.valid)
+    src = np.concatenate([key(nl.i, nl.j)[valid], key(b.i, b.j)])
+    order = np.argsort(src, kind="stable")
+    src_hist = jax.tree_util.tree_map(lambda a, c: jnp.concatenate([a[valid], c])[order], state.contacts, b.contact)
+    src = jnp.asarray(src[order])
+    if bonds.i.shape[0] and not np.all(np.asarray(bonds.i) < np.asarray(bonds.j)):
+        raise ValueError("with_bonds: bonded pairs must have i < j")
+    new_nl = neighbours.allocate(p.pos, p.radius, float(nl.skin), state.walls.position[0::2],
+                                 state.walls.position[1::2], capacity_factor=capacity_factor,
+                                 exclude=(np.asarray(bonds.i), np.asarray(bonds.j)))
+    bk = jnp.asarray(key(bonds.i, bonds.j))
+    bonds = bonds.replace(contact=neighbours.history_by_key(src, src_hist, bk, jnp.ones(bk.shape, bool)))
+    contacts = neighbours.history_by_key(src, src_hist, neighbours.pair_keys(new_nl), new_nl.valid)
+    return state.replace(nlist=new_nl, contacts=contacts, bonds=bonds)
 
 
 def init_state(
@@ -240,8 +314,9 @@ def init_state(
     skin: float | None = None,
     capacity_factor: float = 1.5,
 ) -> SimState:
-    """Assemble a SimState on the host: allocates the neighbour list (skin defaults to
-    0.2 x the smallest radius) and zero contact history."""
+    """Assemble a SimState on the host: allocates the neighbour list of the unbonded pairs
+    (skin defaults to 0.2 x the smallest radius) and zero contact history (also for the
+    bonded pairs, if ``bonds.contact`` is None)."""
     dtype = particles.pos.dtype
     # Wall capacity: a face can touch at most area / (pi r_min^2) non-overlapping spheres.
     r = np.asarray(particles.radius)
@@ -254,11 +329,14 @@ def init_state(
         raise ValueError(f"neighbour skin must be positive, got {skin} m")
     lo = walls.position[0::2]
     hi = walls.position[1::2]
-    nl = neighbours.allocate(particles.pos, particles.radius, skin, lo, hi, capacity_factor=capacity_factor)
     if bonds is None:
         empty = jnp.zeros((0,), jnp.int32)
         bonds = Bonds(i=empty, j=empty, history=parallel_bond.init_history(
             0, dtype, jnp.zeros((0,), dtype), jnp.zeros((0,), dtype)))
+    if bonds.contact is None:
+        bonds = bonds.replace(contact=linear_contact.init_history(bonds.i.shape[0], dtype))
+    nl = neighbours.allocate(particles.pos, particles.radius, skin, lo, hi, capacity_factor=capacity_factor,
+                             exclude=(np.asarray(bonds.i), np.asarray(bonds.j)))
     return SimState(
         particles=particles, walls=walls, nlist=nl,
         contacts=linear_contact.init_history(nl.i.shape[0], dtype),

@@ -34,6 +34,9 @@ def particle_stiffness(state: SimState, model: Model) -> tuple[jnp.ndarray, jnp.
     b = state.bonds
     g_b = geometry.of_pairs(p.pos, p.vel, p.omega, p.radius, b.i, b.j, jnp.ones(b.i.shape, bool), zero_dt)
     s_b = parallel_bond.stiffness(g_b, b.history, model.bond)
+    # The bonded pairs' own contacts (in parallel with the bond).
+    s_bc = linear_contact.stiffness(g_b, b.contact, model.contact)
+    s_b = s_b.replace(translational=s_b.translational + s_bc.translational)
     g_w, slot = walls_mod.of_spheres(p, state.walls, zero_dt)
     s_w = linear_contact.stiffness(g_w, walls_mod.gather_history(state.wall_contacts, slot, g_w.valid),
                                    model.wall_contact)

@@ -49,7 +49,7 @@ def _with_lists(s, box_lo, box_hi, skin, pair_capacity, candidate_capacity):
     """Replace the neighbour list by one with exact capacities (so shapes are shared)."""
     p = s.particles
     nl = neighbours.allocate(p.pos, p.radius, skin, box_lo, box_hi, pair_capacity=pair_capacity,
-                             candidate_capacity=candidate_capacity)
+                             candidate_capacity=candidate_capacity, exclude=(s.bonds.i, s.bonds.j))
     return s.replace(nlist=nl, contacts=linear_contact.init_history(nl.capacity, p.pos.dtype))
 
 
@@ -210,9 +210,11 @@ def test_rotating_the_system_rotates_its_forces_and_moments():
     turn = lambda a: jnp.asarray(np.asarray(a) @ rot.T)
     pr = p.replace(pos=jnp.asarray((np.asarray(p.pos) - c) @ rot.T + c), vel=turn(p.vel), omega=turn(p.omega))
     sr = s.replace(particles=pr, bonds=s.bonds.replace(history=hb.replace(
-        shear_force=turn(hb.shear_force), bending_moment=turn(hb.bending_moment))))
+        shear_force=turn(hb.shear_force), bending_moment=turn(hb.bending_moment)),
+        contact=linear_contact.History(shear=turn(s.bonds.contact.shear))))
     nl = neighbours.allocate(pr.pos, pr.radius, float(s.nlist.skin), CLUSTER_LO, CLUSTER_HI,
-                             pair_capacity=s.nlist.capacity, candidate_capacity=s.nlist.candidate_capacity)
+                             pair_capacity=s.nlist.capacity, candidate_capacity=s.nlist.candidate_capacity,
+                             exclude=s.nlist.exclude)
     contacts = neighbours.remap_history(s.nlist, nl, linear_contact.History(shear=turn(s.contacts.shear)))
     sr = sr.replace(nlist=nl, contacts=contacts)
     f, m = net_force_moment(s, mdl)
@@ -468,8 +470,11 @@ def test_genesis_sample_free_body_conserves_momentum_and_keeps_exact_list():
     nl = out.nlist
     v = np.asarray(nl.valid)
     got = set(zip(np.asarray(nl.i)[v].tolist(), np.asarray(nl.j)[v].tolist()))
-    assert got == neighbours.brute_force_pairs(nl.ref_pos, nl.ref_radius, float(nl.skin))
-    assert neighbours.brute_force_pairs(pp.pos, pp.radius, 0.0) <= got
+    bonded = (np.asarray(out.bonds.i), np.asarray(out.bonds.j))
+    # The list holds exactly the unbonded pairs within the cutoff (bonded pairs have their own slots).
+    assert got == neighbours.brute_force_pairs(nl.ref_pos, nl.ref_radius, float(nl.skin), exclude=bonded)
+    assert got.isdisjoint(zip(*(b.tolist() for b in bonded)))
+    assert neighbours.brute_force_pairs(pp.pos, pp.radius, 0.0) <= got | set(zip(*(b.tolist() for b in bonded)))
 
 
 def test_energy_conserved_frictionless_contacts_flying_apart():
@@ -486,3 +491,70 @@ def test_energy_conserved_frictionless_contacts_flying_apart():
     assert h["contact_energy"][0] > 0.5 * e[0] and h["contact_energy"][-1] == 0 and np.all(h["bond_energy"] == 0)
     bound = (max_frequency(s, mdl) * float(mdl.dt)) ** 2 / 4
     assert (e.max() - e.min()) / e.max() < bound, ((e.max() - e.min()) / e.max(), bound)
+
+
+# ---------------------------------------------------------------- bonded pairs in their own slots
+
+
+def _bonded_pair(overlap_fraction):
+    """Two spheres of radius R along x, overlapping by ``overlap_fraction`` x 2R, bonded, at rest."""
+    d = 2 * R * (1 - overlap_fraction)
+    p = make_particles(np.array([[0.0, 0.0, 0.0], [d, 0.0, 0.0]]), np.array([R, R]))
+    w = walls_mod.box_walls(np.full(3, -4 * R), np.full(3, 6 * R)).replace(active=jnp.zeros(6, bool))
+    bonds = Bonds(i=jnp.asarray([0], jnp.int32), j=jnp.asarray([1], jnp.int32),
+                  history=parallel_bond.init_history(1, jnp.float64, 1e12, 1e12))
+    return init_state(p, w, bonds), 2 * R - d
+
+
+def test_bonded_pair_contact_counted_once_and_kept_after_the_break():
+    """A bonded pair at rest, overlapping by delta: the bond is unloaded (incremental law), so
+    the net force is the contact's k_n delta = pi R^2 E_c / (2R) delta, once (the list holds
+    no slot for the pair); with the bond broken the same contact force acts."""
+    s, delta = _bonded_pair(1e-3)
+    assert int(np.sum(np.asarray(s.nlist.valid))) == 0 and s.nlist.exclude.shape == (2, 1)
+    mdl = model(1e-8)
+    k_n = np.pi * R**2 * float(mdl.contact.E_c) / (2 * R)
+    for st in (s, s.replace(bonds=s.bonds.replace(history=s.bonds.history.replace(intact=jnp.zeros(1))))):
+        f, _ = net_force_moment(st, mdl)
+        assert abs(f[1, 0] - k_n * delta) < 1e-12 * k_n * delta and abs(f[0, 0] + k_n * delta) < 1e-12 * k_n * delta
+
+
+def test_step_refuses_a_list_that_holds_the_bonded_pairs():
+    s = cluster(gap=-1e-3)
+    p = s.particles
+    plain = neighbours.allocate(p.pos, p.radius, float(s.nlist.skin), CLUSTER_LO, CLUSTER_HI)
+    with pytest.raises(ValueError, match="excludes no pairs but the state has 54 bonds"):
+        step(s.replace(nlist=plain, contacts=linear_contact.init_history(plain.capacity)), model(1e-8))
+    half = neighbours.allocate(p.pos, p.radius, float(s.nlist.skin), CLUSTER_LO, CLUSTER_HI,
+                               exclude=(s.bonds.i[:27], s.bonds.j[:27]))
+    with pytest.raises(ValueError, match="excluded pairs are not the state's bonded pairs"):
+        run(s.replace(nlist=half, contacts=linear_contact.init_history(half.capacity)), model(1e-8), 10)
+
+
+def test_removing_bonds_moves_their_contacts_into_the_list():
+    """``with_bonds``: dropping half the bonds of a loaded, shearing cluster puts the freed
+    pairs in the neighbour list with their contact shear, and the next step's forces equal
+    those of the same bonds broken in place (contact in the bond slot) to round-off."""
+    from jaxdem.step import with_bonds
+
+    s = cluster(gap=-1e-3, vel=0.05, seed=2)
+    mdl = model(1e-7, friction=0.3)
+    mdl = mdl.replace(dt=jnp.asarray(0.3 * critical_timestep(s, mdl)))
+    for _ in range(10):
+        s, _ = _step(s, mdl)
+    shear = np.asarray(s.bonds.contact.shear)
+    assert np.abs(shear).max() > 0
+    drop = np.arange(54) % 2 == 0
+    keep = jnp.asarray(np.flatnonzero(~drop))
+    freed = s.replace(bonds=s.bonds.replace(history=s.bonds.history.replace(
+        intact=jnp.where(jnp.asarray(drop), 0.0, s.bonds.history.intact))))
+    moved = with_bonds(freed, jax.tree_util.tree_map(lambda a: a[keep], freed.bonds))
+    nl = moved.nlist
+    slot = {k: q for q, k in enumerate(zip(np.asarray(nl.i).tolist(), np.asarray(nl.j).tolist())) if nl.valid[q]}
+    bi, bj = np.asarray(s.bonds.i), np.asarray(s.bonds.j)
+    for b in np.flatnonzero(drop):
+        assert np.array_equal(np.asarray(moved.contacts.shear)[slot[(bi[b], bj[b])]], shear[b])
+    assert np.array_equal(np.asarray(moved.bonds.contact.shear), shear[~drop])
+    f0, m0 = net_force_moment(freed, mdl)
+    f1, m1 = net_force_moment(moved, mdl)
+    assert np.abs(f1 - f0).max() < 1e-12 * np.abs(f0).max() and np.abs(m1 - m0).max() < 1e-12 * np.abs(m0).max()

@@ -282,3 +282,41 @@ def test_gradients_flow_through_update(dense):
     g_pos, g_scale = jax.grad(total, argnums=(0, 1))(shift, 1.0)
     assert np.all(np.isfinite(np.asarray(g_pos)))
     assert float(g_scale) == 3.0 * int(nl.n_pairs)
+
+
+# ---------------------------------------------------------------- excluded (bonded) pairs
+
+
+def test_exclusion_table_lists_partners_both_ways_and_refuses_bad_pairs():
+    table = nb.exclusion_table(5, [0, 0, 3], [1, 4, 4])
+    assert table.shape == (5, 2)
+    rows = [set(r[r >= 0].tolist()) for r in table]
+    assert rows == [{1, 4}, {0}, set(), {4}, {0, 3}]
+    assert nb.exclusion_table(3, [], []).shape == (3, 0)
+    with pytest.raises(ValueError, match="two different particles"):
+        nb.exclusion_table(5, [0], [5])
+    with pytest.raises(ValueError, match="two different particles"):
+        nb.exclusion_table(5, [2], [2])
+
+
+def test_excluded_pairs_never_listed_through_builds_and_rebuilds():
+    """Exclude a random half of the true pairs: the list is brute force minus them, at
+    allocation and after a rebuild at moved positions (new pairs appear, excluded ones stay out)."""
+    pos, radius, side = packing(600, 0.62, seed=7)
+    truth = sorted(nb.brute_force_pairs(pos, radius, SKIN))
+    rng = np.random.default_rng(0)
+    pick = rng.random(len(truth)) < 0.5
+    ex = np.array([p for p, k in zip(truth, pick) if k]).T
+    nl = nb.allocate(pos, radius, SKIN, *box(side), capacity_factor=2.0, exclude=(ex[0], ex[1]))
+    assert not bool(nl.overflow)
+    want = nb.brute_force_pairs(pos, radius, SKIN, exclude=ex)
+    assert len(want) == len(truth) - ex.shape[1]
+    assert pairs_of(nl) == want and int(nl.n_pairs) == len(want)
+    check_layout(nl)
+    moved = pos + rng.normal(0, 0.3 * R, pos.shape)
+    new = nb.build(nl, jnp.asarray(moved), jnp.asarray(radius))
+    assert not bool(new.overflow)
+    assert pairs_of(new) == nb.brute_force_pairs(moved, radius, SKIN, exclude=ex)
+    assert pairs_of(new) != pairs_of(nl)  # the move changed the list
+    grown = nb.grow(new, moved, radius)
+    assert pairs_of(grown) == pairs_of(new) and grown.exclude.shape == nl.exclude.shape
