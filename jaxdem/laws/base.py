@@ -66,19 +66,28 @@ def rotate_shear(vec: jnp.ndarray, normal: jnp.ndarray, twist: jnp.ndarray | Non
     the frame's own spin about n over the step, dt/2 (w_i + w_j).n (PFC/YADE "twist"
     correction), so a rigidly rotating pair keeps its shear force.
 
-    Safe in float32 and float64: the vector is scaled by its largest component before
-    squaring (no underflow of small forces), and a zero vector gives zero with finite
-    (zero) gradients. A vector (almost) along the new normal falls back to the plain
-    projection instead of being blown up.
+    Safe at both precisions: a zero vector gives zero with finite (zero) gradients, and a
+    vector (almost) along the new normal falls back to the plain projection instead of
+    being blown up. In float32 the vector is scaled by its largest component before
+    squaring, so small forces (1e-20 N) do not underflow; float64 squares it directly
+    (|proj|^2 = |v|^2 - (v.n)^2, n a unit vector), exact for |v| above ~1e-150, which
+    halves the work of this hot function.
     """
-    proj = vec - jnp.sum(vec * normal, axis=-1, keepdims=True) * normal
-    big = jnp.max(jnp.abs(vec), axis=-1, keepdims=True)
-    has = big > 0
-    u = vec / jnp.where(has, big, 1.0)
-    pu = u - jnp.sum(u * normal, axis=-1, keepdims=True) * normal
-    usq = jnp.sum(u * u, axis=-1, keepdims=True)
-    psq = jnp.sum(pu * pu, axis=-1, keepdims=True)
-    ok = has & (psq > jnp.finfo(vec.dtype).eps)
+    vn = jnp.sum(vec * normal, axis=-1, keepdims=True)
+    proj = vec - vn * normal
+    eps = jnp.finfo(vec.dtype).eps
+    if vec.dtype == jnp.float64:
+        usq = jnp.sum(vec * vec, axis=-1, keepdims=True)
+        psq = usq - vn * vn
+        ok = (usq > 0) & (psq > eps * usq)
+    else:
+        big = jnp.max(jnp.abs(vec), axis=-1, keepdims=True)
+        has = big > 0
+        u = vec / jnp.where(has, big, 1.0)
+        pu = u - jnp.sum(u * normal, axis=-1, keepdims=True) * normal
+        usq = jnp.sum(u * u, axis=-1, keepdims=True)
+        psq = jnp.sum(pu * pu, axis=-1, keepdims=True)
+        ok = has & (psq > eps)
     scale = jnp.where(ok, jnp.sqrt(jnp.where(ok, usq, 1.0) / jnp.where(ok, psq, 1.0)), 1.0)
     out = proj * scale
     if twist is None:
