@@ -60,6 +60,21 @@ class PairGeometry:
     arm: jnp.ndarray | None = None
 
 
+def materialize(x: jnp.ndarray) -> jnp.ndarray:
+    """x, computed once and stored (a fusion boundary for XLA's CPU backend).
+
+    XLA fuses a chain of elementwise operations into each of its consumers and recomputes
+    it there; a chain read by many consumers (a law's final force, read by the torque
+    cross products, both sides of the scatter, the energy) is then evaluated many times
+    over, and inside concatenations as unvectorised branches. ``optimization_barrier`` is
+    dropped by the CPU compiler; a reduction is not: x is returned as the sum over a
+    trailing axis of (x, 0 x), whose loop-invariant operand the compiler evaluates once.
+    Exact for finite x (x * 1 + x * 0 = x; -0.0 becomes +0.0); non-finite x gives NaN.
+    """
+    w = jnp.asarray([1.0, 0.0], x.dtype)
+    return jnp.sum(x[..., None] * w, axis=-1)
+
+
 def safe_norm(v: jnp.ndarray, axis: int = -1, eps: float = 1e-30) -> jnp.ndarray:
     """Euclidean norm whose gradient is finite (zero) at v = 0."""
     sq = jnp.sum(v * v, axis=axis)
@@ -82,7 +97,7 @@ def of_pairs(pos, vel, omega, radius, i, j, valid, dt) -> PairGeometry:
     dist = safe_norm(d)
     ok = valid & (dist > 0)
     safe_dist = jnp.where(ok, dist, 1.0)
-    normal = jnp.where(ok[:, None], d / safe_dist[:, None], jnp.array([0.0, 0.0, 1.0], d.dtype))
+    normal = materialize(jnp.where(ok[:, None], d / safe_dist[:, None], jnp.array([0.0, 0.0, 1.0], d.dtype)))
     ri, rj = radius[i], radius[j]
     overlap = jnp.where(valid, ri + rj - dist, -1.0)
     # Contact point: middle of the overlap region, on the line of centres.
@@ -96,6 +111,6 @@ def of_pairs(pos, vel, omega, radius, i, j, valid, dt) -> PairGeometry:
     return PairGeometry(
         i=i, j=j, valid=valid, normal=normal, distance=dist, overlap=overlap,
         contact_point=cp, r_min=jnp.minimum(ri, rj), length=ri + rj,
-        du=jnp.where(valid[:, None], du, 0.0), dtheta=jnp.where(valid[:, None], dtheta, 0.0),
+        du=materialize(jnp.where(valid[:, None], du, 0.0)), dtheta=materialize(jnp.where(valid[:, None], dtheta, 0.0)),
         frame_twist=jnp.where(valid, twist, 0.0), arm=arm,
     )

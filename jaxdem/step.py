@@ -148,20 +148,22 @@ def accumulate(n: int, pairs: list[tuple[PairGeometry, PairForces]], pos: jnp.nd
 
     Returns force (N, 3) N, moment (N, 3) N m. Padded slots carry zero force.
     """
-    idx, rows = [], []
+    dtype = pos.dtype
+    force = jnp.zeros((n, 3), dtype)
+    moment = jnp.zeros((n, 3), dtype)
+    # Separate (P, 3) scatter-adds chained on two buffers: a concatenation of the rows would
+    # become one branchy loop over every source that XLA's CPU backend cannot vectorise.
     for g, f in pairs:
+        f = f.replace(force=geometry.materialize(f.force), moment=geometry.materialize(f.moment))
         if g.arm is not None:  # c on the line of centres: one cross product, no position gathers
             nxf = jnp.cross(g.normal, f.force)
             torque_j, torque_i = (g.arm - g.distance)[:, None] * nxf, g.arm[:, None] * nxf
         else:
             torque_j = jnp.cross(g.contact_point - pos[g.j], f.force)
             torque_i = jnp.cross(g.contact_point - pos[g.i], f.force)
-        idx += [g.j, g.i]
-        rows += [jnp.concatenate([f.force, f.moment + torque_j], axis=1),
-                 jnp.concatenate([-f.force, -f.moment - torque_i], axis=1)]
-    # One scatter of (force, moment) rows: XLA's CPU scatter costs per row, not per column.
-    out = jax.ops.segment_sum(jnp.concatenate(rows), jnp.concatenate(idx), num_segments=n)
-    return out[:, :3], out[:, 3:]
+        force = force.at[g.j].add(f.force).at[g.i].add(-f.force)
+        moment = moment.at[g.j].add(f.moment + torque_j).at[g.i].add(-f.moment - torque_i)
+    return force, moment
 
 
 def wall_accumulate(n: int, g: PairGeometry, f: PairForces, pos: jnp.ndarray):

@@ -23,6 +23,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from jaxdem._pytree import pytree_dataclass
+from jaxdem.geometry import materialize
 
 
 @pytree_dataclass
@@ -89,9 +90,10 @@ def rotate_shear(vec: jnp.ndarray, normal: jnp.ndarray, twist: jnp.ndarray | Non
         psq = jnp.sum(pu * pu, axis=-1, keepdims=True)
         ok = has & (psq > eps)
     scale = jnp.where(ok, jnp.sqrt(jnp.where(ok, usq, 1.0) / jnp.where(ok, psq, 1.0)), 1.0)
-    out = proj * scale
     if twist is None:
-        return out
+        return proj * scale
+    # Stored once: the cross product below reads every component of it.
+    out = materialize(proj * scale)
     c, s_ = jnp.cos(twist)[..., None], jnp.sin(twist)[..., None]
     # Rodrigues about n; out is already in the plane normal to n.
     return out * c + jnp.cross(normal, out) * s_
