@@ -19,6 +19,7 @@ translation), ``r_min = R`` and ``length = R`` (SPEC 6.1: L = R for a wall).
 """
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from jaxdem._pytree import pytree_dataclass
@@ -43,6 +44,8 @@ class PairGeometry:
       arm:           (P,) m        sphere-sphere pairs: contact point = x_i + arm * normal, so the
                                    lever arms are arm n (from i) and (arm - distance) n (from j)
                                    (optional, None: levers from ``contact_point``)
+      twist_cos_sin: (P, 2)        cos and sin of ``frame_twist``, computed once for all the
+                                   laws' rotated vectors (optional, None: from frame_twist)
     """
 
     i: jnp.ndarray
@@ -58,6 +61,15 @@ class PairGeometry:
     dtheta: jnp.ndarray
     frame_twist: jnp.ndarray | None = None
     arm: jnp.ndarray | None = None
+    twist_cos_sin: jnp.ndarray | None = None
+
+
+def frame_rotation(geom: PairGeometry):
+    """What ``laws.base.rotate_shear`` takes as ``twist``: (cos, sin) arrays (P,) where the
+    geometry holds them, else the angle ``frame_twist`` (or None)."""
+    if geom.twist_cos_sin is not None:
+        return geom.twist_cos_sin[:, 0], geom.twist_cos_sin[:, 1]
+    return geom.frame_twist
 
 
 def materialize(x: jnp.ndarray) -> jnp.ndarray:
@@ -73,6 +85,31 @@ def materialize(x: jnp.ndarray) -> jnp.ndarray:
     """
     w = jnp.asarray([1.0, 0.0], x.dtype)
     return jnp.sum(x[..., None] * w, axis=-1)
+
+
+# Below this |angle| (rad), cos and sin are their Taylor series to x^4 and x^5: the next
+# terms, x^6 / 720 and x^7 / 5040, are below 2e-21 and 2e-25, under float64's rounding.
+_SERIES_ANGLE = 1e-3
+
+
+def twist_cos_sin(angle: jnp.ndarray) -> jnp.ndarray:
+    """(P, 2) cos and sin of the frame twist angles (P,) rad, stored once.
+
+    A stable quasi-static step turns a contact frame by 1e-9 to 1e-6 rad, where float64
+    cos and sin (range reduction and a polynomial each) cost as much as a whole law; when
+    every angle is below ``_SERIES_ANGLE`` the short series give the same numbers (to
+    rounding) at a fraction of the cost. Otherwise (one fast spin is enough) jnp.cos and
+    jnp.sin are used for all pairs.
+    """
+    def series(x):
+        x2 = x * x
+        return jnp.stack([1.0 - x2 * (0.5 - x2 / 24.0), x * (1.0 - x2 * (1.0 / 6.0 - x2 / 120.0))], axis=-1)
+
+    def exact(x):
+        return jnp.stack([jnp.cos(x), jnp.sin(x)], axis=-1)
+
+    small = jnp.all(jnp.abs(angle) < _SERIES_ANGLE)
+    return jax.lax.cond(small, series, exact, angle)
 
 
 def safe_norm(v: jnp.ndarray, axis: int = -1, eps: float = 1e-30) -> jnp.ndarray:
@@ -107,10 +144,12 @@ def of_pairs(pos, vel, omega, radius, i, j, valid, dt) -> PairGeometry:
     vc_j = vel[j] + jnp.cross(omega[j], cp - pos[j])
     du = (vc_j - vc_i) * dt
     dtheta = (omega[j] - omega[i]) * dt
-    twist = 0.5 * dt * jnp.sum((omega[i] + omega[j]) * normal, axis=-1)
+    twist = jnp.where(valid, 0.5 * dt * jnp.sum((omega[i] + omega[j]) * normal, axis=-1), 0.0)
+    # Stored once: every law of the pair turns its vectors by it (up to three per bond slot).
+    twist_cs = twist_cos_sin(twist)
     return PairGeometry(
         i=i, j=j, valid=valid, normal=normal, distance=dist, overlap=overlap,
         contact_point=cp, r_min=jnp.minimum(ri, rj), length=ri + rj,
         du=materialize(jnp.where(valid[:, None], du, 0.0)), dtheta=materialize(jnp.where(valid[:, None], dtheta, 0.0)),
-        frame_twist=jnp.where(valid, twist, 0.0), arm=arm,
+        frame_twist=twist, arm=arm, twist_cos_sin=twist_cs,
     )

@@ -49,7 +49,7 @@ def _scan(law, twist, params, hist, xs, radius, i, j, valid, first_step):
         p, v, w, k = x
         g = of_pairs(p, v, w, radius, i, j, valid, dt)
         if not twist:
-            g = g.replace(frame_twist=None)
+            g = g.replace(frame_twist=None, twist_cos_sin=None)
         f, h = law.forces(g, h, params, step=k)
         return h, (f, h, g)
 
@@ -577,3 +577,23 @@ def test_draw_strengths_and_bad_input():
     with pytest.raises(ValueError, match="beta"):
         pb.check_params(BP.replace(beta=1.5))
     assert pb.check_params(BP) is BP
+
+
+def test_twist_cos_sin_series_equals_cos_sin_to_rounding_and_falls_back():
+    """Frame twists below 1e-3 rad take the short series: equal to numpy's cos and sin to
+    float64 rounding (2 ulp); one angle above the threshold switches every pair to
+    jnp.cos / jnp.sin; gradients are finite and match -sin, cos."""
+    from jaxdem.geometry import twist_cos_sin
+
+    rng = np.random.default_rng(3)
+    small = np.concatenate([rng.uniform(-1e-3, 1e-3, 2000), 10.0 ** rng.uniform(-12, -3, 500), [0.0]])
+    cs = np.asarray(twist_cos_sin(jnp.asarray(small)))
+    np.testing.assert_allclose(cs[:, 0], np.cos(small), rtol=4.5e-16, atol=0)
+    np.testing.assert_allclose(cs[:, 1], np.sin(small), rtol=4.5e-16, atol=1e-300)
+    big = np.append(small, 0.7)
+    cs = np.asarray(twist_cos_sin(jnp.asarray(big)))
+    np.testing.assert_array_equal(cs[:, 0], np.asarray(jnp.cos(jnp.asarray(big))))
+    np.testing.assert_array_equal(cs[:, 1], np.asarray(jnp.sin(jnp.asarray(big))))
+    x = jnp.asarray(small[:50])
+    g = jax.grad(lambda a: jnp.sum(twist_cos_sin(a) * jnp.asarray([1.0, 2.0])))(x)
+    np.testing.assert_allclose(np.asarray(g), -np.sin(small[:50]) + 2 * np.cos(small[:50]), rtol=1e-12)

@@ -63,7 +63,8 @@ def rotate_shear(vec: jnp.ndarray, normal: jnp.ndarray, twist: jnp.ndarray | Non
 
     Projects out the new normal component and restores the magnitude (YADE ScGeom's
     approach; exact to first order in the rotation of the normal per step), then, if
-    ``twist`` (P,) rad is given, turns the result about the new normal by that angle:
+    ``twist`` (P,) rad (or the pair ``(cos twist, sin twist)``, see
+    ``geometry.frame_rotation``) is given, turns the result about the new normal by that angle:
     the frame's own spin about n over the step, dt/2 (w_i + w_j).n (PFC/YADE "twist"
     correction), so a rigidly rotating pair keeps its shear force.
 
@@ -94,7 +95,8 @@ def rotate_shear(vec: jnp.ndarray, normal: jnp.ndarray, twist: jnp.ndarray | Non
         return proj * scale
     # Stored once: the cross product below reads every component of it.
     out = materialize(proj * scale)
-    c, s_ = jnp.cos(twist)[..., None], jnp.sin(twist)[..., None]
+    c, s_ = twist if isinstance(twist, tuple) else (jnp.cos(twist), jnp.sin(twist))
+    c, s_ = c[..., None], s_[..., None]
     # Rodrigues about n; out is already in the plane normal to n.
     return out * c + jnp.cross(normal, out) * s_
 

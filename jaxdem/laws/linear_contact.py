@@ -15,7 +15,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from jaxdem._pytree import pytree_dataclass
-from jaxdem.geometry import PairGeometry, safe_norm
+from jaxdem.geometry import PairGeometry, frame_rotation, safe_norm
 from jaxdem.laws.base import PairForces, PairStiffness, check_fields, rotate_shear
 
 
@@ -77,7 +77,7 @@ def forces(geom: PairGeometry, history: History, params: Params, *, step=None) -
     f_n = jnp.where(touching, k_n * geom.overlap, 0.0)
 
     du_s = geom.du - jnp.sum(geom.du * n, axis=-1, keepdims=True) * n
-    f_s = rotate_shear(history.shear, n, geom.frame_twist) - k_s[:, None] * du_s
+    f_s = rotate_shear(history.shear, n, frame_rotation(geom)) - k_s[:, None] * du_s
     cap = jnp.asarray(params.friction, dtype) * f_n
     mag = safe_norm(f_s)
     slip = mag > cap

@@ -56,7 +56,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxdem._pytree import pytree_dataclass
-from jaxdem.geometry import PairGeometry, safe_norm
+from jaxdem.geometry import PairGeometry, frame_rotation, safe_norm
 from jaxdem.laws.base import PairForces, PairStiffness, check_fields, rotate_shear
 
 MODE_NONE, MODE_TENSILE, MODE_SHEAR = 0, 1, 2
@@ -212,9 +212,9 @@ def forces(geom: PairGeometry, history: History, params: Params, *, step) -> tup
     dth_b = geom.dtheta - dth_t[:, None] * n
 
     f_n = history.normal_force - kn * area * du_n
-    f_s = rotate_shear(history.shear_force, n, geom.frame_twist) - (ks * area)[:, None] * du_s
+    f_s = rotate_shear(history.shear_force, n, frame_rotation(geom)) - (ks * area)[:, None] * du_s
     m_t = history.twist_moment - ks * polar * dth_t
-    m_b = rotate_shear(history.bending_moment, n, geom.frame_twist) - (kn * inertia)[:, None] * dth_b
+    m_b = rotate_shear(history.bending_moment, n, frame_rotation(geom)) - (kn * inertia)[:, None] * dth_b
 
     beta = jnp.asarray(params.beta, dtype)
     sigma = -f_n / area + beta * safe_norm(m_b) * r / inertia
