@@ -118,8 +118,15 @@ def of_spheres(p: Particles, w: Walls, dt) -> tuple[PairGeometry, jnp.ndarray]:
     coord = p.pos[:, axis].T  # (6, N)
     overlap_all = p.radius[None, :] - inward[:, None] * (coord - w.position[:, None])
     touching = (overlap_all > 0) & w.active[:, None]
-    pick = jax.vmap(lambda t: jnp.nonzero(t, size=k_cap, fill_value=0)[0])(touching)  # (6, K)
-    valid = jnp.take_along_axis(touching, pick, axis=1) & (jnp.arange(k_cap)[None, :] < jnp.sum(touching, 1)[:, None])
+    # The first K touching spheres of each wall, in index order: the K largest keys N - k
+    # (-1 where not touching) by XLA's partial sort (jnp.nonzero is a prefix count and a
+    # serial scatter over N on CPU). float32 keys are exact up to 2^24 particles.
+    if n >= 2**24:
+        raise ValueError(f"walls.of_spheres: {n} particles; the wall contact selection handles < 2**24")
+    key = jnp.where(touching, (n - jnp.arange(n)).astype(jnp.float32), jnp.float32(-1))
+    top, _ = jax.lax.top_k(key, k_cap)  # (6, K)
+    valid = top > 0
+    pick = jnp.where(valid, n - top.astype(jnp.int32), 0)
     x = p.pos[pick]  # (6, K, 3)
     r = p.radius[pick]
     normal6 = jnp.zeros((6, 3), dtype).at[jnp.arange(6), axis].set(inward)
