@@ -83,7 +83,8 @@ def to_state(
     sample: Sample, params: MicroParams, dtype=jnp.float64, bonded: bool = True, skin: float | None = None,
     joint_sets=(), joint_sides_checking: bool = True,
 ) -> SimState:
-    """A SimState of the sample at rest inside fixed walls, bonds installed with zero force.
+    """A SimState of the sample at rest inside fixed walls, bonds installed with zero force
+    (in ``neighbours.pair_key`` order, not the sample's).
 
     joint_sets: ``criteria.joints.JointSet`` items (or mappings of their fields) placed in
     the sample's box; their planes are inserted (``jaxdem.joints.install``): no bond
@@ -94,9 +95,12 @@ def to_state(
     w = walls_mod.box_walls(sample.box_lo, sample.box_hi, dtype)
     bonds = None
     if bonded and sample.n_bonds:
-        st = jnp.asarray(bond_strengths(sample, params), dtype)
+        # The state's bonds are the sample's in pair-key order (neighbours.pair_key: consecutive
+        # bonds share no particle, which the force scatter needs to run at full speed).
+        order = np.argsort(neighbours.pair_key(sample.bond_i, sample.bond_j, sample.n_particles), kind="stable")
+        st = jnp.asarray(bond_strengths(sample, params)[order], dtype)
         bonds = Bonds(
-            i=jnp.asarray(sample.bond_i, jnp.int32), j=jnp.asarray(sample.bond_j, jnp.int32),
+            i=jnp.asarray(sample.bond_i[order], jnp.int32), j=jnp.asarray(sample.bond_j[order], jnp.int32),
             history=parallel_bond.init_history(sample.n_bonds, dtype, st, st),
         )
     state = init_state(p, w, bonds, skin=skin)

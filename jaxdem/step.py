@@ -292,7 +292,7 @@ def with_bonds(state: SimState, bonds: Bonds, capacity_factor: float = 1.5) -> S
     p = state.particles
     n = p.n
     nl, b = state.nlist, state.bonds
-    key = lambda i, j: np.asarray(i, np.int64) * n + np.asarray(j, np.int64)
+    key = lambda i, j: neighbours.pair_key(np.asarray(i), np.asarray(j), n)
     valid = np.asarray(nl.valid)
     src = np.concatenate([key(nl.i, nl.j)[valid], key(b.i, b.j)])
     order = np.argsort(src, kind="stable")

@@ -31,7 +31,7 @@ import pytest
 
 import jaxdem  # noqa: F401  (enables float64)
 from criteria.joints import JointSet, parse_system
-from jaxdem import genesis, grips, io, joints, walls as walls_mod
+from jaxdem import genesis, grips, io, joints, neighbours, walls as walls_mod
 from jaxdem.lab.protocols import run_test
 from jaxdem.params import MicroParams
 from jaxdem.run import grow_neighbours
@@ -332,12 +332,14 @@ def test_no_bond_crosses_a_joint(system):
     st = genesis.to_state(s, MicroParams(), joint_sets=sets)
     side = numpy_sides(s.pos, sets, s.box_lo, s.box_hi)
     np.testing.assert_array_equal(np.asarray(st.joints.sides), side)
-    crossing = np.any(side[s.bond_i] != side[s.bond_j], axis=1)
+    o = np.argsort(neighbours.pair_key(s.bond_i, s.bond_j, s.n_particles))  # the state's bond order
+    si, sj = s.bond_i[o], s.bond_j[o]
+    crossing = np.any(side[si] != side[sj], axis=1)
     assert crossing.sum() > 50  # a real cut
     bi, bj = np.asarray(st.bonds.i), np.asarray(st.bonds.j)
     assert len(bi) == s.n_bonds - crossing.sum()
-    np.testing.assert_array_equal(bi, s.bond_i[~crossing])
-    np.testing.assert_array_equal(bj, s.bond_j[~crossing])
+    np.testing.assert_array_equal(bi, si[~crossing])
+    np.testing.assert_array_equal(bj, sj[~crossing])
     assert np.all(side[bi] == side[bj])
     intact = genesis.to_state(s, MicroParams())
     for a, b in zip(jax.tree_util.tree_leaves(st.bonds.history), jax.tree_util.tree_leaves(intact.bonds.history)):

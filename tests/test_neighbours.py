@@ -31,7 +31,7 @@ def check_layout(nl):
     assert valid[:n_valid].all() and not valid[n_valid:].any()
     keys = np.asarray(nb.pair_keys(nl))
     assert np.all(np.diff(keys[:n_valid]) > 0)
-    assert np.all(keys[n_valid:] == nl.n_particles**2)
+    assert np.all(keys[n_valid:] == nb.pad_key(nl.n_particles))
     assert np.all(np.asarray(nl.i)[valid] < np.asarray(nl.j)[valid])
 
 
