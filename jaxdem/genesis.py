@@ -138,7 +138,7 @@ def radii_for(n_particles: int | None, d_min: float | None, edge, ratio: float, 
 
 def bond_pairs(pos, radius, gap_tol: float) -> tuple[np.ndarray, np.ndarray]:
     """(i, j) int32 arrays of all pairs (i < j) whose gap d - R_i - R_j is below ``gap_tol`` m
-    (touching pairs included), found with the engine's neighbour list."""
+    (touching pairs included), found with the engine's neighbour list, sorted by (i, j)."""
     if not gap_tol >= 0:
         raise ValueError(f"bond_gap must be >= 0, got {gap_tol} m")
     pos = np.asarray(pos, np.float64)
@@ -149,7 +149,11 @@ def bond_pairs(pos, radius, gap_tol: float) -> tuple[np.ndarray, np.ndarray]:
     i, j = np.asarray(nl.i)[valid], np.asarray(nl.j)[valid]
     gap = np.linalg.norm(pos[j] - pos[i], axis=1) - r[i] - r[j]
     keep = gap < gap_tol
-    return i[keep].astype(np.int32), j[keep].astype(np.int32)
+    # Sorted by (i, j), whatever the list's slot order: per-bond random draws (strength
+    # scores) must not depend on it, so a seed gives the same sample in every version.
+    i, j = i[keep], j[keep]
+    o = np.lexsort((j, i))
+    return i[o].astype(np.int32), j[o].astype(np.int32)
 
 
 def _touching_pairs(pos, r) -> int:

@@ -100,10 +100,9 @@ class SimState:
     """Everything that evolves during a run.
 
     particles:     Particles (N)
-    walls:         Walls (6)
+    walls:         Walls (6), with their candidate spheres and sphere-wall shear history
     nlist:         NeighbourList (capacity P) of the unbonded pairs
     contacts:      linear_contact.History (P), keyed by the neighbour-list pair
-    wall_contacts: linear_contact.History (6 N), sphere-wall shear history
     bonds:         Bonds (B)
     step:          () int32 number of steps taken
     time:          () s
@@ -115,7 +114,6 @@ class SimState:
     walls: walls_mod.Walls
     nlist: neighbours.NeighbourList
     contacts: linear_contact.History
-    wall_contacts: linear_contact.History
     bonds: Bonds
     step: jnp.ndarray
     time: jnp.ndarray
@@ -238,11 +236,12 @@ def step(state: SimState, model: Model) -> tuple[SimState, StepInfo]:
     # Both laws of a bonded pair act at the same contact point: one row each in the scatter.
     f_pair = f_b.replace(force=f_b.force + f_bc.force)
 
-    g_w, slot = walls_mod.of_spheres(p, state.walls, dt)
-    w_hist = walls_mod.gather_history(state.wall_contacts, slot, g_w.valid)
-    f_w, w_hist = linear_contact.forces(g_w, w_hist, model.wall_contact)
+    # Wall candidates are reselected with the neighbour list (and when a wall has moved).
+    walls = walls_mod.refresh(state.walls, p, state.nlist.skin, neighbours.needs_rebuild(state.nlist, p.pos, p.radius))
+    g_w = walls_mod.of_spheres(p, walls, dt)
+    f_w, w_hist = linear_contact.forces(g_w, walls_mod.shear_history(walls), model.wall_contact)
     k_w = linear_contact.stiffness(g_w, w_hist, model.wall_contact).translational
-    wall_hist = walls_mod.scatter_history(state.wall_contacts, slot, g_w.valid, w_hist)
+    walls = walls.replace(shear=w_hist.shear.reshape(walls.shear.shape))
 
     force, moment = accumulate(n, [(g, f_c), (g_b, f_pair)], p.pos)
     fw, mw = wall_accumulate(n, g_w, f_w, p.pos)
@@ -254,8 +253,7 @@ def step(state: SimState, model: Model) -> tuple[SimState, StepInfo]:
         new_p, grips = grips_mod.advance(grips, p, new_p, force, dt, model.damping)
     wall_force = walls_mod.reaction(g_w, f_w.force, n)
     wall_k = jax.ops.segment_sum(k_w, g_w.i, num_segments=6)
-    new_w = walls_mod.advance(state.walls, wall_force, wall_k, dt)
-    new_w = new_w.replace(overflow=new_w.overflow | walls_mod.count_overflow(p, state.walls))
+    new_w = walls_mod.advance(walls, wall_force, wall_k, dt)
 
     # Diagnostics (cheap reductions over N and P).
     v_mid = 0.5 * (p.vel + new_p.vel)
@@ -278,7 +276,7 @@ def step(state: SimState, model: Model) -> tuple[SimState, StepInfo]:
         finite=jnp.all(jnp.isfinite(new_p.pos)) & jnp.all(jnp.isfinite(new_p.vel)),
     )
     new_state = state.replace(
-        particles=new_p, walls=new_w, nlist=nlist, contacts=contact_hist, wall_contacts=wall_hist,
+        particles=new_p, walls=new_w, nlist=nlist, contacts=contact_hist,
         bonds=b.replace(history=bond_hist, contact=bond_contact_hist), step=state.step + 1, time=state.time + dt,
         joints=joints, grips=grips,
     )
@@ -342,6 +340,5 @@ def init_state(
     return SimState(
         particles=particles, walls=walls, nlist=nl,
         contacts=linear_contact.init_history(nl.i.shape[0], dtype),
-        wall_contacts=linear_contact.init_history(6 * particles.n, dtype),
         bonds=bonds, step=jnp.zeros((), jnp.int32), time=jnp.zeros((), dtype),
     )

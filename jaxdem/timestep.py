@@ -37,9 +37,9 @@ def particle_stiffness(state: SimState, model: Model) -> tuple[jnp.ndarray, jnp.
     # The bonded pairs' own contacts (in parallel with the bond).
     s_bc = linear_contact.stiffness(g_b, b.contact, model.contact)
     s_b = s_b.replace(translational=s_b.translational + s_bc.translational)
-    g_w, slot = walls_mod.of_spheres(p, state.walls, zero_dt)
-    s_w = linear_contact.stiffness(g_w, walls_mod.gather_history(state.wall_contacts, slot, g_w.valid),
-                                   model.wall_contact)
+    w = walls_mod.refresh(state.walls, p, state.nlist.skin, jnp.array(True))
+    g_w = walls_mod.of_spheres(p, w, zero_dt)
+    s_w = linear_contact.stiffness(g_w, walls_mod.shear_history(w), model.wall_contact)
     idx = jnp.concatenate([g_c.i, g_c.j, g_b.i, g_b.j, g_w.j])
     kt = jnp.concatenate([s_c.translational] * 2 + [s_b.translational] * 2 + [s_w.translational])
     kr = jnp.concatenate([s_c.rotational] * 2 + [s_b.rotational] * 2 + [s_w.rotational])

@@ -36,8 +36,19 @@ class Walls:
     servo_integral:(6,) m/s   accumulated integral part of the outward servo speed
     force:         (6,) N     normal force of the last step (compression positive)
     stiffness:     (6,) N/m   summed normal stiffness of the wall's contacts, last step
-    overflow:      () bool    sticky: a wall touched more spheres than ``capacity``
-    capacity:      static int most spheres one wall may touch (grown on the host on overflow)
+    overflow:      () bool    sticky: a wall had more candidate spheres than ``capacity``
+    near:          (6, K) int32 candidate spheres of each wall, ascending, ``PAD`` after the
+                              last (K = capacity): every sphere within 1.5 skin of the wall
+                              at the last selection (``refresh``)
+    near_at:       (6,) m     wall positions at that selection (inf: select at the next step)
+    shear:         (6, K, 3) N sphere-wall shear force history, one row per candidate
+    capacity:      static int most candidate spheres per wall (grown on the host on overflow)
+
+    Candidates (a Verlet list for the walls): a sphere that touches a wall is within
+    1.5 skin of it at the last selection, because selections happen whenever the neighbour
+    list rebuilds (so a sphere has moved by at most skin since: skin / 2 since the list's
+    build and skin / 2 from there to the selection) and whenever a wall has moved by more
+    than skin / 2. The touching test itself is exact every step.
     """
 
     position: jnp.ndarray
@@ -53,7 +64,13 @@ class Walls:
     force: jnp.ndarray
     stiffness: jnp.ndarray
     overflow: jnp.ndarray
+    near: jnp.ndarray
+    near_at: jnp.ndarray
+    shear: jnp.ndarray
     capacity: int = static_field(default=64)
+
+
+PAD = np.iinfo(np.int32).max  # padding of ``Walls.near`` (sorts after every sphere index)
 
 
 def box_walls(lo, hi, dtype=jnp.float64, gain: float = 0.5, max_speed: float = 1.0, capacity: int = 64,
@@ -74,7 +91,9 @@ def box_walls(lo, hi, dtype=jnp.float64, gain: float = 0.5, max_speed: float = 1
         position=pos, initial=pos, velocity=z, active=jnp.ones(6, bool), servo=jnp.zeros(6, bool),
         target_stress=z, gain=jnp.asarray(gain, dtype), max_speed=jnp.asarray(max_speed, dtype),
         integral_gain=jnp.asarray(integral_gain, dtype), servo_integral=z,
-        force=z, stiffness=z, overflow=jnp.zeros((), bool), capacity=int(capacity),
+        force=z, stiffness=z, overflow=jnp.zeros((), bool),
+        near=jnp.full((6, int(capacity)), PAD, jnp.int32), near_at=jnp.full(6, jnp.inf, dtype),
+        shear=jnp.zeros((6, int(capacity), 3), dtype), capacity=int(capacity),
     )
 
 
@@ -101,38 +120,62 @@ def strains(w: Walls) -> jnp.ndarray:
     return (l0 - lengths(w)) / l0
 
 
-def of_spheres(p: Particles, w: Walls, dt) -> tuple[PairGeometry, jnp.ndarray]:
-    """Geometry of the sphere-wall pairs in contact, at most ``w.capacity`` per wall.
-
-    Returns the geometry of 6 K pairs (wall-major; K = w.capacity) and ``slot`` (6 K,)
-    int32, the index of each pair in the dense (6 N) sphere-wall history (w * N + k).
-    Body i is the wall (translating with its velocity), body j the sphere. Only touching
-    pairs of active walls are valid; the selection is exact every step, and more touching
-    spheres than K on a wall sets ``overflow`` on the returned walls (see ``count_overflow``).
-    """
+def _select(p: Particles, w: Walls, margin) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """(6, K) candidates of each wall (gap below ``margin`` m, ascending, PAD after) and
+    their counts (6,), by ``lax.top_k`` of the keys N - k (XLA's partial sort; a prefix
+    count with ``jnp.nonzero`` is a serial scatter over N on CPU). float32 keys are exact
+    below 2^24 particles."""
     n = p.n
+    if n >= 2**24:
+        raise ValueError(f"walls: {n} particles; the wall contact selection handles fewer than 2**24")
+    axis = jnp.asarray(AXIS)
+    inward = jnp.asarray(INWARD, p.pos.dtype)
+    gap = inward[:, None] * (p.pos[:, axis].T - w.position[:, None]) - p.radius[None, :]  # (6, N)
+    close = gap < margin
+    key = jnp.where(close, (n - jnp.arange(n)).astype(jnp.float32), jnp.float32(-1))
+    top, _ = jax.lax.top_k(key, w.capacity)
+    near = jnp.where(top > 0, n - top.astype(jnp.int32), PAD)
+    return near, jnp.sum(close, axis=1)
+
+
+def refresh(w: Walls, p: Particles, skin, force) -> Walls:
+    """Reselect the wall candidates if ``force`` (() bool: the neighbour list rebuilds in
+    this step) or a wall moved by more than skin / 2 since the last selection; the shear
+    history follows each sphere (a new candidate starts at zero). More candidates than
+    ``capacity`` on a wall sets ``overflow``. Jit-able (``lax.cond``)."""
+    moved = jnp.any(jnp.abs(w.position - w.near_at) > 0.5 * skin)
+
+    def select(w):
+        near, count = _select(p, w, 1.5 * skin)
+        at = jnp.minimum(jax.vmap(jnp.searchsorted)(w.near, near), w.capacity - 1)
+        found = (jnp.take_along_axis(w.near, at, axis=1) == near) & (near != PAD)
+        shear = jnp.where(found[..., None], jnp.take_along_axis(w.shear, at[..., None], axis=1), 0.0)
+        return w.replace(near=near, near_at=w.position, shear=shear,
+                         overflow=w.overflow | jnp.any(count > w.capacity))
+
+    return jax.lax.cond(force | moved, select, lambda w: w, w)
+
+
+def of_spheres(p: Particles, w: Walls, dt) -> PairGeometry:
+    """Geometry of the sphere-wall pairs of the candidates ``w.near`` (6 K, wall-major).
+
+    Body i is the wall (translating with its velocity), body j the sphere. Valid: the
+    touching candidates of active walls. ``w`` must be refreshed (``refresh``).
+    """
     k_cap = w.capacity
     dtype = p.pos.dtype
     axis = jnp.asarray(AXIS)
     inward = jnp.asarray(INWARD, dtype)
-    coord = p.pos[:, axis].T  # (6, N)
-    overlap_all = p.radius[None, :] - inward[:, None] * (coord - w.position[:, None])
-    touching = (overlap_all > 0) & w.active[:, None]
-    # The first K touching spheres of each wall, in index order: the K largest keys N - k
-    # (-1 where not touching) by XLA's partial sort (jnp.nonzero is a prefix count and a
-    # serial scatter over N on CPU). float32 keys are exact up to 2^24 particles.
-    if n >= 2**24:
-        raise ValueError(f"walls.of_spheres: {n} particles; the wall contact selection handles < 2**24")
-    key = jnp.where(touching, (n - jnp.arange(n)).astype(jnp.float32), jnp.float32(-1))
-    top, _ = jax.lax.top_k(key, k_cap)  # (6, K)
-    valid = top > 0
-    pick = jnp.where(valid, n - top.astype(jnp.int32), 0)
+    real = w.near != PAD
+    pick = jnp.where(real, w.near, 0)  # (6, K)
     x = p.pos[pick]  # (6, K, 3)
     r = p.radius[pick]
     normal6 = jnp.zeros((6, 3), dtype).at[jnp.arange(6), axis].set(inward)
     normal = jnp.broadcast_to(normal6[:, None, :], (6, k_cap, 3))
-    dist = inward[:, None] * (jnp.take_along_axis(coord, pick, axis=1) - w.position[:, None])
+    coord = jnp.take_along_axis(x, jnp.broadcast_to(axis[:, None, None], (6, k_cap, 1)), axis=2)[..., 0]
+    dist = inward[:, None] * (coord - w.position[:, None])
     overlap = r - dist
+    valid = real & w.active[:, None] & (overlap > 0)
     cp = x - (r - 0.5 * jnp.maximum(overlap, 0.0))[..., None] * normal
     om = p.omega[pick]
     v_sphere = p.vel[pick] + jnp.cross(om, cp - x)
@@ -142,7 +185,7 @@ def of_spheres(p: Particles, w: Walls, dt) -> tuple[PairGeometry, jnp.ndarray]:
     dtheta = om * dt
     flat = lambda a: a.reshape((6 * k_cap,) + a.shape[2:])
     vf = flat(valid)
-    geom = PairGeometry(
+    return PairGeometry(
         i=jnp.repeat(jnp.arange(6, dtype=jnp.int32), k_cap), j=flat(pick).astype(jnp.int32),
         valid=vf, normal=flat(normal), distance=flat(dist),
         overlap=jnp.where(vf, flat(overlap), -1.0), contact_point=flat(cp),
@@ -150,30 +193,13 @@ def of_spheres(p: Particles, w: Walls, dt) -> tuple[PairGeometry, jnp.ndarray]:
         du=jnp.where(vf[:, None], flat(du), 0.0), dtheta=jnp.where(vf[:, None], flat(dtheta), 0.0),
         frame_twist=jnp.where(vf, 0.5 * jnp.sum(flat(dtheta) * flat(normal), axis=-1), 0.0),
     )
-    slot = (jnp.arange(6, dtype=jnp.int32)[:, None] * n + pick).reshape(-1)
-    return geom, slot
 
 
-def count_overflow(p: Particles, w: Walls) -> jnp.ndarray:
-    """() bool: some active wall touches more spheres than its capacity."""
-    axis = jnp.asarray(AXIS)
-    inward = jnp.asarray(INWARD, p.pos.dtype)
-    overlap = p.radius[None, :] - inward[:, None] * (p.pos[:, axis].T - w.position[:, None])
-    return jnp.any(jnp.sum((overlap > 0) & w.active[:, None], axis=1) > w.capacity)
+def shear_history(w: Walls):
+    """The wall contacts' history as the linear contact law takes it (6 K rows)."""
+    from jaxdem.laws.linear_contact import History
 
-
-def gather_history(dense, slot, valid):
-    """History pytree (6 N leading) -> (6 K) slots of the selected pairs (zeros where invalid)."""
-    return jax.tree_util.tree_map(
-        lambda a: jnp.where(valid.reshape((-1,) + (1,) * (a.ndim - 1)), a[slot], 0), dense)
-
-
-def scatter_history(dense, slot, valid, new):
-    """(6 K) history back into the dense (6 N) history; pairs not in contact are reset to zero."""
-    def put(a, b):
-        b = jnp.where(valid.reshape((-1,) + (1,) * (b.ndim - 1)), b, 0)
-        return jnp.zeros_like(a).at[jnp.where(valid, slot, a.shape[0])].set(b, mode="drop")
-    return jax.tree_util.tree_map(put, dense, new)
+    return History(shear=w.shear.reshape(-1, 3))
 
 
 def advance(w: Walls, normal_force: jnp.ndarray, stiffness: jnp.ndarray, dt) -> Walls:
@@ -202,12 +228,19 @@ def advance(w: Walls, normal_force: jnp.ndarray, stiffness: jnp.ndarray, dt) -> 
 
 
 def with_capacity(w: Walls, capacity: int) -> Walls:
-    """The same walls with another contact capacity and the overflow flag cleared."""
-    return Walls(**{**{f: getattr(w, f) for f in w.__dataclass_fields__}, "capacity": int(capacity),
-                    "overflow": jnp.zeros((), bool)})
+    """The same walls with another candidate capacity and the overflow flag cleared; the
+    candidates and their shear history are kept (cut or padded) and reselected at the next
+    step, which carries the history over by sphere."""
+    c = int(capacity)
+    k = min(c, w.capacity)
+    near = jnp.full((6, c), PAD, jnp.int32).at[:, :k].set(w.near[:, :k])
+    shear = jnp.zeros((6, c, 3), w.shear.dtype).at[:, :k].set(w.shear[:, :k])
+    return Walls(**{**{f: getattr(w, f) for f in w.__dataclass_fields__}, "capacity": c,
+                    "overflow": jnp.zeros((), bool), "near": near, "shear": shear,
+                    "near_at": jnp.full(6, jnp.inf, w.near_at.dtype)})
 
 
 def reaction(geom: PairGeometry, force_on_sphere: jnp.ndarray, n: int) -> jnp.ndarray:
     """(6,) normal force on each wall from the sphere-wall forces (compression positive)."""
     fn = jnp.sum(force_on_sphere * geom.normal, axis=-1)  # push on the sphere away from the wall
-    return jax.ops.segment_sum(fn, geom.i, num_segments=6)
+    return jnp.sum(fn.reshape(6, -1), axis=1)  # the pairs are wall-major

@@ -62,6 +62,7 @@ def cluster(gap: float, strength: float = 1e12, vel: float = 1e-3, seed: int = 0
     pos, rad = _lattice(3, 2 * R * (1 + gap), 2e-4, seed)
     i, j = bond_pairs(pos, rad, 0.05 * R)
     assert i.size == 54  # nearest neighbours only
+    assert np.all(np.diff(i.astype(np.int64) * len(pos) + j) > 0)  # (i, j) order, not the list's
     p = make_particles(pos, rad)
     rng = np.random.default_rng(seed + 1)
     p = p.replace(vel=jnp.asarray(rng.normal(0, vel, pos.shape)),
@@ -350,6 +351,32 @@ def test_wall_overflow_grows_and_matches_large_capacity(servo_run):
     assert out.walls.capacity == 24 and not bool(out.walls.overflow)
     np.testing.assert_allclose(np.asarray(out.particles.pos), np.asarray(ref.particles.pos), rtol=0, atol=1e-15)
     np.testing.assert_allclose(np.asarray(out.walls.position), np.asarray(ref.walls.position), rtol=0, atol=1e-15)
+
+
+def test_wall_candidates_hold_every_touching_sphere_and_reselection_changes_nothing(servo_run):
+    """Walls keep candidate spheres between neighbour-list rebuilds. At the end of the servo
+    run every touching sphere of each wall is a candidate (brute force); with wall friction
+    (so the sphere-wall shear history matters), forcing a reselection before a step, or
+    doubling the capacity, gives bit-identical results: the history follows each sphere."""
+    _, mdl, out, _ = servo_run
+    pos, r = np.asarray(out.particles.pos), np.asarray(out.particles.radius)
+    wp, near = np.asarray(out.walls.position), np.asarray(out.walls.near)
+    for w in range(6):
+        inward = 1.0 if w % 2 == 0 else -1.0
+        touching = set(np.flatnonzero(r - inward * (pos[:, w // 2] - wp[w]) > 0).tolist())
+        assert len(touching) >= 4 and touching <= set(near[w][near[w] != walls_mod.PAD].tolist())
+    rough = mdl.replace(wall_contact=mdl.wall_contact.replace(friction=jnp.asarray(0.5)))
+    s = out.replace(particles=out.particles.replace(vel=out.particles.vel + 1e-3))  # slide on the walls
+    for _ in range(5):
+        s, _ = _step(s, rough)
+    assert np.abs(np.asarray(s.walls.shear)).max() > 0
+    a, _ = _step(s, rough)
+    for other in (s.replace(walls=s.walls.replace(near_at=jnp.full(6, jnp.inf))),
+                  s.replace(walls=walls_mod.with_capacity(s.walls, 48))):
+        b, _ = _step(other, rough)
+        for x, y in ((a.particles.pos, b.particles.pos), (a.particles.vel, b.particles.vel),
+                     (a.particles.omega, b.particles.omega), (a.walls.force, b.walls.force)):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
 # ---------------------------------------------------------------- neighbour list inside runs
