@@ -12,7 +12,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdem._pytree import pytree_dataclass, static_field
+from jaxdem import neighbours
 from jaxdem.geometry import PairGeometry
+from jaxdem.laws import linear_contact
 from jaxdem.state import Particles
 
 AXIS = np.array([0, 0, 1, 1, 2, 2])
@@ -147,9 +149,8 @@ def refresh(w: Walls, p: Particles, skin, force) -> Walls:
 
     def select(w):
         near, count = _select(p, w, 1.5 * skin)
-        at = jnp.minimum(jax.vmap(jnp.searchsorted)(w.near, near), w.capacity - 1)
-        found = (jnp.take_along_axis(w.near, at, axis=1) == near) & (near != PAD)
-        shear = jnp.where(found[..., None], jnp.take_along_axis(w.shear, at[..., None], axis=1), 0.0)
+        # Per wall, the old candidates (ascending, PAD last) are the keys of their history.
+        shear = jax.vmap(lambda old, h, new: neighbours.history_by_key(old, h, new, new != PAD))(w.near, w.shear, near)
         return w.replace(near=near, near_at=w.position, shear=shear,
                          overflow=w.overflow | jnp.any(count > w.capacity))
 
@@ -195,11 +196,9 @@ def of_spheres(p: Particles, w: Walls, dt) -> PairGeometry:
     )
 
 
-def shear_history(w: Walls):
+def shear_history(w: Walls) -> linear_contact.History:
     """The wall contacts' history as the linear contact law takes it (6 K rows)."""
-    from jaxdem.laws.linear_contact import History
-
-    return History(shear=w.shear.reshape(-1, 3))
+    return linear_contact.History(shear=w.shear.reshape(-1, 3))
 
 
 def advance(w: Walls, normal_force: jnp.ndarray, stiffness: jnp.ndarray, dt) -> Walls:
