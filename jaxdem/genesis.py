@@ -262,7 +262,7 @@ def generate(
     # One list for the whole genesis: cells sized for the final radii (floaters may grow
     # ~15 %), room for a dense packing's pairs; overflow still grows it in run().
     nl = neighbours.allocate(p.pos, p.radius, skin, lo, hi, max_radius=1.15 * float(np.max(r_final)),
-                             pair_capacity=8 * n)
+                             pair_capacity=8 * n, contact_capacity=8 * n)  # all pairs touch: every slot
     state = init_state(p, walls, skin=skin)
     state = state.replace(nlist=nl, contacts=linear_contact.init_history(nl.i.shape[0], dtype))
     total = 0

@@ -9,9 +9,16 @@ Overflow is never silent: ``build`` always counts every candidate pair and sets 
 sticky ``overflow`` flag when the pairs exceed P, when a particle has more
 candidates (the particles of its own and 13 forward neighbour cells) than the
 candidate capacity, or when the radii have grown so that a cell is narrower than the
-largest cutoff. The valid slots are then a subset of the true pairs. The engine
-checks the flag on the host between jitted chunks, calls ``grow`` and reruns the
-chunk from its saved start.
+largest cutoff. The valid slots are then a subset of the true pairs. ``contact_slots``
+sets it too when more slots touch than its C slots hold. The engine checks the flag
+on the host between jitted chunks, calls ``grow`` and reruns the chunk from its saved
+start.
+
+Touching slots (YADE's "real" interactions among the potential ones): most candidate
+pairs of a bonded sample are apart (8,000-particle cube under load: none of the 7,382
+unbonded candidates touch; the bonded pairs have their own slots), so each step picks
+the touching slots, in slot order, into C <= P slots (``contact_slots``) and the contact
+law runs on those only. The contact history stays in the P slots.
 
 Cells: a fixed grid (origin, cell size >= the largest cutoff) set on the host.
 Particles outside it (drifting out, box growing) are clamped into the edge cells.
@@ -69,6 +76,7 @@ class NeighbourList:
       cell_size:       (3,) m       cell edge lengths
       peak_pairs:      () int32     most pairs any build has found since allocation
       peak_candidates: () int32     most candidates any build found for one particle
+      peak_contacts:   () int32     most slots any step found touching (``contact_slots``)
       exclude:         (N, X) int32 partners of each particle that never enter the list
                                     (both directions; -1 pads; X = 0: none), see
                                     ``exclusion_table``
@@ -76,6 +84,9 @@ class NeighbourList:
       candidate_capacity: static int, candidate slots per particle (the particles in
                           its own and 13 forward neighbour cells; plays the part of a
                           cell capacity without padding every cell)
+      contact_capacity:   static int C <= P, slots of ``contact_slots``: the step evaluates
+                          the contact law on the (at most C) touching slots only; C = P: on
+                          every slot, without the selection
     Slots are ordered by ``pair_keys``; P is ``capacity``.
     """
 
@@ -91,9 +102,11 @@ class NeighbourList:
     cell_size: jnp.ndarray
     peak_pairs: jnp.ndarray
     peak_candidates: jnp.ndarray
+    peak_contacts: jnp.ndarray
     exclude: jnp.ndarray
     grid_dims: tuple = static_field()
     candidate_capacity: int = static_field()
+    contact_capacity: int = static_field()
 
     @property
     def capacity(self) -> int:
@@ -324,6 +337,42 @@ def needs_rebuild(nl: NeighbourList, pos: jnp.ndarray, radius: jnp.ndarray | Non
     return jnp.max(move) > 0.5 * nl.skin
 
 
+# Slots within this relative margin of touching are picked too: the pick and the law compute
+# the distance in different fusions, so a pair touching by a rounding error is never missed
+# (a picked pair that does not touch gets zero force from the law).
+_TOUCH_MARGIN_EPS = 64
+
+
+@jax.jit
+def touching_now(nl: NeighbourList, pos, radius) -> jnp.ndarray:
+    """(P,) bool: the valid slots whose spheres touch (with ``contact_slots``' margin)."""
+    d = pos[nl.j] - pos[nl.i]
+    reach = (radius[nl.i] + radius[nl.j]) * (1.0 + _TOUCH_MARGIN_EPS * jnp.finfo(pos.dtype).eps)
+    return nl.valid & (jnp.sum(d * d, axis=-1) < reach * reach)
+
+
+def contact_slots(nl: NeighbourList, pos: jnp.ndarray, radius: jnp.ndarray):
+    """The slots whose spheres touch: (slots (C,) int32, picked (C,) bool, nl). Jit-able.
+
+    ``slots`` holds, in slot order, every valid slot with |x_j - x_i| < (R_i + R_j)(1 + m)
+    (m = 64 eps of the dtype, a rounding margin), then P, P + 1, ... (out of range: gathers
+    clip, scatters with ``mode="drop"`` skip them); ``picked`` marks the real entries. More
+    than C = ``contact_capacity`` touching slots set ``nl.overflow`` (the rest are not
+    picked: the host must grow the list and redo the chunk); ``nl.peak_contacts`` records
+    the most seen. Cost O(P): a distance test, a prefix count and C binary searches.
+    """
+    cap_c, cap_p = nl.contact_capacity, nl.capacity
+    upto = jnp.cumsum(touching_now(nl, pos, radius).astype(jnp.int32))
+    count = upto[-1]
+    k = jnp.arange(cap_c, dtype=jnp.int32)
+    # Entry k is the first slot with k + 1 touching slots up to it.
+    slots = jnp.searchsorted(upto, k, side="right").astype(jnp.int32)
+    picked = k < count
+    slots = jnp.where(picked, slots, cap_p + k)
+    nl = nl.replace(overflow=nl.overflow | (count > cap_c), peak_contacts=jnp.maximum(nl.peak_contacts, count))
+    return slots, picked, nl
+
+
 @jax.jit
 def remap_history(old_nl: NeighbourList, new_nl: NeighbourList, history):
     """Carry per-pair history from ``old_nl``'s slots to ``new_nl``'s, matched by pair key.
@@ -439,17 +488,27 @@ class _Sizer:
         return int(_count_pairs(*self.args, *self.grid, self.dims, cap, self.exclude))
 
 
-def _new_list(pos, radius, skin, origin, cell, dims, cand_cap, pair_cap, exclude) -> NeighbourList:
+def _new_list(pos, radius, skin, origin, cell, dims, cand_cap, pair_cap, exclude, contact_cap,
+              factor=1.5) -> NeighbourList:
     dt = pos.dtype
     template = NeighbourList(
         i=jnp.zeros(pair_cap, jnp.int32), j=jnp.zeros(pair_cap, jnp.int32),
         valid=jnp.zeros(pair_cap, bool), n_pairs=jnp.int32(0), overflow=jnp.array(False),
         ref_pos=jnp.asarray(pos), ref_radius=jnp.asarray(radius, dt), skin=jnp.asarray(skin, dt),
         origin=jnp.asarray(origin, dt), cell_size=jnp.asarray(cell, dt),
-        peak_pairs=jnp.int32(0), peak_candidates=jnp.int32(0), exclude=jnp.asarray(exclude, jnp.int32),
-        grid_dims=dims, candidate_capacity=int(cand_cap),
+        peak_pairs=jnp.int32(0), peak_candidates=jnp.int32(0), peak_contacts=jnp.int32(0),
+        exclude=jnp.asarray(exclude, jnp.int32), grid_dims=dims, candidate_capacity=int(cand_cap),
+        contact_capacity=pair_cap,
     )
-    return build(template, jnp.asarray(pos), jnp.asarray(radius, dt))
+    nl = build(template, jnp.asarray(pos), jnp.asarray(radius, dt))
+    if contact_cap is None:  # room for the pairs touching now, and for an eighth of the slots
+        touching = int(jnp.sum(touching_now(nl, jnp.asarray(pos), jnp.asarray(radius, dt))))
+        contact_cap = max(math.ceil(factor * touching), pair_cap // 8, 16)
+    # A multiple of 8: XLA's CPU code computes a tail shorter than its vector width with
+    # scalar instructions that round differently (measured: C = 5 or 9 against C = 8 or
+    # 16 differ in the last bit), so every touching slot gets the same arithmetic for any C.
+    return nl.replace(contact_capacity=int(min(-(-int(contact_cap) // 8) * 8, pair_cap)))
+
 
 
 def allocate(
@@ -463,6 +522,7 @@ def allocate(
     max_radius: float | None = None,
     pair_capacity: int | None = None,
     candidate_capacity: int | None = None,
+    contact_capacity: int | None = None,
     exclude=None,
 ) -> NeighbourList:
     """Size and build a list on the host (not jitted).
@@ -477,6 +537,10 @@ def allocate(
         counts of this configuration.
       max_radius: m, size the cells for radii that will grow up to this (genesis).
       pair_capacity, candidate_capacity: exact capacities instead of the sized ones.
+      contact_capacity: C, the touching slots a step evaluates (``contact_slots``); default
+        the larger of capacity_factor x the slots touching now and P / 8 (at least 16),
+        rounded up to a multiple of 8 and at most P (C = P: every slot, no selection;
+        e.g. genesis, where all pairs touch).
       exclude: optional (i, j) pair index arrays (E,) never to list (the bonded pairs), or an
         ``exclusion_table`` already made.
     """
@@ -488,7 +552,8 @@ def allocate(
     lo, hi = np.asarray(box_lo, np.float64), np.asarray(box_hi, np.float64)
     if lo.shape != (3,) or hi.shape != (3,) or not np.all(np.isfinite(lo) & np.isfinite(hi) & (hi >= lo)):
         raise ValueError(f"allocate: need finite box_lo <= box_hi of shape (3,), got {lo} and {hi}")
-    for name, v in (("pair_capacity", pair_capacity), ("candidate_capacity", candidate_capacity)):
+    for name, v in (("pair_capacity", pair_capacity), ("candidate_capacity", candidate_capacity),
+                    ("contact_capacity", contact_capacity)):
         if v is not None and (int(v) != v or v < 1):
             raise ValueError(f"allocate: {name} must be a positive integer, got {v!r}")
     if not jax.config.jax_enable_x64:
@@ -512,14 +577,14 @@ def allocate(
         most = sizer.most_candidates()
         c_cap = max(math.ceil(capacity_factor * most), most + 1)
     p_cap = int(pair_capacity) if pair_capacity else max(math.ceil(capacity_factor * sizer.pairs(c_cap)), 16)
-    return _new_list(pos, radius, skin, lo, cell, dims, c_cap, p_cap, table)
+    return _new_list(pos, radius, skin, lo, cell, dims, c_cap, p_cap, table, contact_capacity, capacity_factor)
 
 
 def grow(nl: NeighbourList, pos, radius, factor: float = 2.0) -> NeighbourList:
     """A larger list, built at ``pos``/``radius``, for use after ``nl.overflow`` (host side).
 
-    Each capacity that was short (at the peaks recorded since allocation or at
-    ``pos``) becomes ``factor`` times what was needed; a grid whose cells are narrower
+    Each capacity that was short (pairs, candidates per particle, touching slots: at the
+    peaks recorded since allocation or at ``pos``) becomes ``factor`` times what was needed; a grid whose cells are narrower
     than the cutoff of ``radius`` is redrawn. If nothing was short, both capacities
     are multiplied by ``factor``, so repeated calls always make progress. Pass the
     list that overflowed (its peaks say by how much). The result has ``overflow``
@@ -550,9 +615,14 @@ def grow(nl: NeighbourList, pos, radius, factor: float = 2.0) -> NeighbourList:
     need_p = max(int(nl.peak_pairs), sizer.pairs(c_cap))
     if need_p > p_cap:
         p_cap, changed = math.ceil(factor * need_p), True
+    t_cap, full = nl.contact_capacity, nl.contact_capacity >= nl.capacity
+    need_t = int(nl.peak_contacts)
+    if need_t > t_cap:
+        t_cap, changed = math.ceil(factor * need_t), True
     if not changed:  # the shortfall is not visible from here (e.g. a list from before it)
-        p_cap, c_cap = math.ceil(factor * p_cap), math.ceil(factor * c_cap)
-    return _new_list(pos, radius, skin, origin, cell, dims, c_cap, p_cap, nl.exclude)
+        p_cap, c_cap, t_cap = (math.ceil(factor * v) for v in (p_cap, c_cap, t_cap))
+    # A list that evaluated every slot keeps doing so.
+    return _new_list(pos, radius, skin, origin, cell, dims, c_cap, p_cap, nl.exclude, p_cap if full else t_cap)
 
 
 def brute_force_pairs(pos, radius, skin: float, exclude=None) -> set[tuple[int, int]]:

@@ -2,7 +2,8 @@
 
     nlist, hist = neighbours.update(...)        # unbonded candidate pairs: fixed capacity, overflow
                                                 # flag, history remapped by key
-    geom        = geometry.of_pairs(...)        # every candidate pair of the neighbour list
+    slots       = neighbours.contact_slots(...) # the candidates that touch (no joints)
+    geom        = geometry.of_pairs(...)        # those slots (with joints: every slot)
     f_contact   = linear_contact.forces(...)    # every touching pair not across a joint
     f_joint     = smooth_joint.forces(...)      # pairs across a joint (joint sides checking)
     geom_b      = geometry.of_pairs(...)        # the bonded pairs (fixed slots, for the whole run)
@@ -172,6 +173,24 @@ def wall_accumulate(n: int, g: PairGeometry, f: PairForces, pos: jnp.ndarray):
     return force, moment
 
 
+def touching_contacts(nlist: neighbours.NeighbourList, p: Particles, history: linear_contact.History,
+                      params: linear_contact.Params, dt):
+    """The linear contact on the list's touching slots only (``neighbours.contact_slots``).
+
+    Returns (geometry (C), forces (C), the new contact history (P), nlist with its
+    touching count checked). The law zeroes the shear of every slot that does not touch,
+    so the slots not picked get zero history: the result equals the law on all P slots.
+    """
+    slots, picked, nlist = neighbours.contact_slots(nlist, p.pos, p.radius)
+    at = jnp.minimum(slots, nlist.capacity - 1)
+    g = geometry.of_pairs(p.pos, p.vel, p.omega, p.radius, nlist.i[at], nlist.j[at], picked, dt)
+    f, h = linear_contact.forces(g, jax.tree_util.tree_map(lambda a: a[at], history), params)
+    # slots are increasing and distinct (the unused ones out of range, dropped).
+    put = lambda a, b: jnp.zeros_like(a).at[slots].set(b, mode="drop", unique_indices=True,  # noqa: E731
+                                                       indices_are_sorted=True)
+    return g, f, jax.tree_util.tree_map(put, history, h), nlist
+
+
 def check_bonds_excluded(bonds: Bonds, nlist: neighbours.NeighbourList) -> None:
     """Raise ValueError unless the list can exclude the bonded pairs (trace time, shapes only).
 
@@ -213,10 +232,15 @@ def step(state: SimState, model: Model) -> tuple[SimState, StepInfo]:
     # Joint history rides with the contact history through rebuilds (same pair keys).
     carried = state.contacts if joints is None else (state.contacts, joints.history)
     nlist, carried = neighbours.update(state.nlist, p.pos, p.radius, carried)
-    g = geometry.of_pairs(p.pos, p.vel, p.omega, p.radius, nlist.i, nlist.j, nlist.valid, dt)
-    if joints is None:
+    if joints is None and nlist.contact_capacity < nlist.capacity:
+        g, f_c, contact_hist, nlist = touching_contacts(nlist, p, carried, model.contact, dt)
+    elif joints is None:
+        g = geometry.of_pairs(p.pos, p.vel, p.omega, p.radius, nlist.i, nlist.j, nlist.valid, dt)
         f_c, contact_hist = linear_contact.forces(g, carried, model.contact)
     else:
+        # Every slot: the joint law acts short of touching (its gap tolerance) and keeps
+        # assignment data in slots that are apart.
+        g = geometry.of_pairs(p.pos, p.vel, p.omega, p.radius, nlist.i, nlist.j, nlist.valid, dt)
         contact_hist, joint_hist = carried
         if joints.checking:
             joint_hist = joint_hist.replace(normal=joints_mod.pair_normal(

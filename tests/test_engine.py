@@ -45,11 +45,12 @@ def _lattice(n_side, spacing, jitter, seed):
     return pos.astype(float), rad
 
 
-def _with_lists(s, box_lo, box_hi, skin, pair_capacity, candidate_capacity):
+def _with_lists(s, box_lo, box_hi, skin, pair_capacity, candidate_capacity, contact_capacity=None):
     """Replace the neighbour list by one with exact capacities (so shapes are shared)."""
     p = s.particles
     nl = neighbours.allocate(p.pos, p.radius, skin, box_lo, box_hi, pair_capacity=pair_capacity,
-                             candidate_capacity=candidate_capacity, exclude=(s.bonds.i, s.bonds.j))
+                             candidate_capacity=candidate_capacity, contact_capacity=contact_capacity,
+                             exclude=(s.bonds.i, s.bonds.j))
     return s.replace(nlist=nl, contacts=linear_contact.init_history(nl.capacity, p.pos.dtype))
 
 
@@ -353,6 +354,19 @@ def test_wall_overflow_grows_and_matches_large_capacity(servo_run):
     np.testing.assert_allclose(np.asarray(out.walls.position), np.asarray(ref.walls.position), rtol=0, atol=1e-15)
 
 
+def test_touching_slot_overflow_grows_and_matches_the_run_that_had_room(servo_run):
+    """The servo box's 64 unbonded spheres touch along the lattice's 144 pairs: room for 16
+    touching slots overflows in the first chunk; run grows the list's contact capacity and
+    redoes the chunk, to the same result as the reference (sized for them from the start)."""
+    s0, mdl, ref, _ = servo_run
+    s = s0.replace(nlist=s0.nlist.replace(contact_capacity=16))
+    out, _ = run(s, mdl, 3200, record_every=REC, chunk_records=CHUNK)
+    assert int(out.nlist.peak_contacts) > 16 and out.nlist.contact_capacity >= int(out.nlist.peak_contacts)
+    assert not bool(out.nlist.overflow)
+    np.testing.assert_allclose(np.asarray(out.particles.pos), np.asarray(ref.particles.pos), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(np.asarray(out.walls.position), np.asarray(ref.walls.position), rtol=0, atol=1e-15)
+
+
 def test_wall_candidates_hold_every_touching_sphere_and_reselection_changes_nothing(servo_run):
     """Walls keep candidate spheres between neighbour-list rebuilds. At the end of the servo
     run every touching sphere of each wall is a candidate (brute force); with wall friction
@@ -386,7 +400,8 @@ GAS_LO, GAS_HI = np.full(3, -R), np.full(3, 7 * R)
 GAS_STEPS = 4000
 
 
-def gas(pair_capacity: int, skin_fraction: float = 0.2, candidate_capacity: int = 48):
+def gas(pair_capacity: int, skin_fraction: float = 0.2, candidate_capacity: int = 48,
+        contact_capacity: int | None = None):
     """GAS: 64 spheres (radii 0.7 R +- 10 %) on a 2R lattice with random velocities
     (3 m/s) and spins, in a fixed box; frictional contacts and walls, no damping."""
     pos, _ = _lattice(4, 2 * R, 0.0, 0)
@@ -396,7 +411,8 @@ def gas(pair_capacity: int, skin_fraction: float = 0.2, candidate_capacity: int 
     p = p.replace(vel=jnp.asarray(rng.normal(0, 3.0, pos.shape)), omega=jnp.asarray(rng.normal(0, 3.0 / R, pos.shape)))
     s = init_state(p, walls_mod.box_walls(GAS_LO, GAS_HI))
     s = s.replace(walls=walls_mod.with_capacity(s.walls, 24))
-    return _with_lists(s, GAS_LO, GAS_HI, skin_fraction * rad.min(), pair_capacity, candidate_capacity)
+    return _with_lists(s, GAS_LO, GAS_HI, skin_fraction * rad.min(), pair_capacity, candidate_capacity,
+                       contact_capacity)
 
 
 def gas_model(friction=0.6):
@@ -458,6 +474,19 @@ def test_shear_history_survives_rebuilds(gas_runs):
     np.testing.assert_allclose(np.asarray(other.particles.pos), np.asarray(ref.particles.pos), rtol=0, atol=1e-15)
     slick, _ = run(gas(cap), gas_model(friction=0.0), GAS_STEPS, record_every=REC, chunk_records=CHUNK)
     assert np.abs(np.asarray(slick.particles.pos) - np.asarray(ref.particles.pos)).max() > 1e-5
+
+
+def test_contact_law_on_touching_slots_only_equals_every_slot(gas_runs):
+    """The reference run evaluates the contact law on its touching slots only (C < P); the
+    same run on every slot (C = P) gives the same positions (adding the zero rows of
+    slots apart changes no sum), through collisions, rebuilds and frictional shear."""
+    mdl, _, ref, checks = gas_runs
+    cap = ref.nlist.capacity
+    assert ref.nlist.contact_capacity < cap and max(c["touching"] for c in checks) > 0
+    every, _ = run(gas(cap, contact_capacity=cap), mdl, GAS_STEPS, record_every=REC, chunk_records=CHUNK)
+    assert every.nlist.contact_capacity == cap
+    np.testing.assert_allclose(np.asarray(every.particles.pos), np.asarray(ref.particles.pos), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(np.asarray(every.particles.omega), np.asarray(ref.particles.omega), rtol=1e-12, atol=0)
 
 
 # ---------------------------------------------------------------- a genesis sample

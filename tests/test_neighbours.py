@@ -116,6 +116,39 @@ def test_pair_overflow_sets_flag_never_drops_silently_and_grow_recovers(dense):
     assert pairs_of(grown) == truth
 
 
+def test_contact_slots_pick_exactly_the_touching_slots_in_order_and_flag_overflow(dense):
+    """contact_slots against numpy distances: every valid slot with |d| < R_i + R_j, in slot
+    order, then out-of-range fillers; more touching slots than C set the overflow flag and
+    the peak, and grow makes room for them."""
+    pos, radius, side, nl = dense
+    i, j, valid = (np.asarray(a) for a in (nl.i, nl.j, nl.valid))
+    dist = np.linalg.norm(pos[j] - pos[i], axis=1)
+    gap = dist - radius[i] - radius[j]
+    truth = np.flatnonzero(valid & (gap < 0))
+    assert 100 < truth.size < int(valid.sum())  # some candidates touch, some do not
+    assert np.min(np.abs(gap[valid])) > 1e-12 * R  # no pair within rounding of touching
+    # Default size: capacity_factor (2 here) x the touching slots, at least P / 8.
+    assert nl.contact_capacity == min(nl.capacity, -(-max(2 * truth.size, nl.capacity // 8) // 8) * 8)
+    pick = jax.jit(nb.contact_slots)
+    for cap in (truth.size, truth.size + 37, nl.capacity):
+        slots, picked, out = pick(nl.replace(contact_capacity=cap), jnp.asarray(pos), jnp.asarray(radius))
+        slots, picked = np.asarray(slots), np.asarray(picked)
+        assert slots.shape == (cap,) and int(picked.sum()) == truth.size
+        np.testing.assert_array_equal(slots[:truth.size], truth)
+        np.testing.assert_array_equal(slots[truth.size:], nl.capacity + np.arange(truth.size, cap))
+        assert not bool(out.overflow) and int(out.peak_contacts) == truth.size
+    short = truth.size // 2
+    slots, picked, out = pick(nl.replace(contact_capacity=short), jnp.asarray(pos), jnp.asarray(radius))
+    assert bool(out.overflow) and int(out.peak_contacts) == truth.size
+    np.testing.assert_array_equal(np.asarray(slots), truth[:short])  # the first C, the rest flagged
+    grown = nb.grow(out, pos, radius)
+    assert grown.contact_capacity >= truth.size and not bool(grown.overflow)
+    assert pairs_of(grown) == pairs_of(nl)
+    # A list evaluated on every slot (C = P) keeps that when it grows.
+    full = nb.grow(nl.replace(contact_capacity=nl.capacity, peak_pairs=jnp.int32(2 * nl.capacity)), pos, radius)
+    assert full.capacity > nl.capacity and full.contact_capacity == full.capacity
+
+
 def test_candidate_overflow_sets_flag_and_grow_recovers(dense):
     pos, radius, side, _ = dense
     truth = nb.brute_force_pairs(pos, radius, SKIN)
