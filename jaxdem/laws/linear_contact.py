@@ -15,7 +15,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from jaxdem._pytree import pytree_dataclass
-from jaxdem.geometry import PairGeometry, frame_rotation, safe_norm
+from jaxdem.geometry import PairGeometry, frame_rotation, materialize, safe_norm
 from jaxdem.laws.base import PairForces, PairStiffness, check_fields, rotate_shear
 
 
@@ -82,7 +82,9 @@ def forces(geom: PairGeometry, history: History, params: Params, *, step=None) -
     mag = safe_norm(f_s)
     slip = mag > cap
     f_s = f_s * jnp.where(slip, cap / jnp.where(slip, mag, 1.0), 1.0)[:, None]
-    f_s = jnp.where(touching[:, None], f_s, 0.0)
+    # Stored once: the history, the force and the energy read it (else XLA computes the
+    # chain above twice, for the history and for the force).
+    f_s = materialize(jnp.where(touching[:, None], f_s, 0.0))
 
     fs_sq = jnp.sum(f_s * f_s, axis=-1)
     energy = jnp.where(touching, f_n**2 / (2.0 * k_n) + fs_sq / (2.0 * k_s), 0.0)
