@@ -1,10 +1,10 @@
 """Cost of a step against the number of particles (jaxdem bench scene, CPU).
 
-    python benchmarks/engine_scaling.py --particles 1000 4000 8000 27000 64000 --steps 200
+    python benchmarks/engine_scaling.py --particles 1000 4000 8000 27000 64000 --steps 200 [--repeats 3]
 
 Packings from benchmarks/compare_yade.py (random, overlap-free, bonds within 1 % R_min);
-each N timed by jaxdem.bench.bench (one compiled run of ``steps`` after a warm-up run of
-the same length). Writes benchmarks/results/engine_scaling.jsonl and
+each N timed by jaxdem.bench.bench (a compiled run of ``steps`` after a warm-up run of
+the same length), ``--repeats`` times: the row is the repeat with the median run time. Writes benchmarks/results/engine_scaling.jsonl and
 docs/figures/engine_scaling.png.
 """
 from __future__ import annotations
@@ -33,7 +33,10 @@ def main():
     ap.add_argument("--particles", type=int, nargs="+", default=[1000, 4000, 8000, 27000, 64000])
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--dtype", default="float64")
+    ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
+    if args.repeats < 1 or args.steps < 1:
+        ap.error("--repeats and --steps must be >= 1")
     work = Path("/tmp/jaxdem-bench")
     work.mkdir(parents=True, exist_ok=True)
     out = ROOT / "results" / "engine_scaling.jsonl"
@@ -42,7 +45,10 @@ def main():
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
     for n in args.particles:
         packing = compare_yade.build_packing(n, 0, work)
-        r = bench(n, args.steps, args.dtype, packing=str(packing), platen_velocity=0.01, record_every=args.steps)
+        reps = sorted((bench(n, args.steps, args.dtype, packing=str(packing), platen_velocity=0.01,
+                             record_every=args.steps) for _ in range(args.repeats)), key=lambda r: r["run_s"])
+        r = reps[len(reps) // 2]
+        r["run_s_repeats"] = [x["run_s"] for x in reps]
         r["ms_per_step"] = 1e3 * r["run_s"] / r["steps"]
         r["commit"] = commit
         r["load1"] = float(open("/proc/loadavg").read().split()[0])

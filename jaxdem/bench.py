@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdem import genesis, io
+from jaxdem import walls as walls_mod
 from jaxdem.params import MicroParams
 from jaxdem.run import _simulate_jit
 from jaxdem.step import SimState
@@ -26,7 +27,8 @@ def uniaxial_platens(state: SimState, platen_velocity: float) -> SimState:
     dtype = w.position.dtype
     active = jnp.array([False, False, False, False, True, True])
     vel = jnp.array([0, 0, 0, 0, platen_velocity, -platen_velocity], dtype)
-    return state.replace(walls=w.replace(active=active, servo=jnp.zeros(6, bool), velocity=vel, initial=w.position))
+    w = w.replace(active=active, servo=jnp.zeros(6, bool), velocity=vel, initial=w.position)
+    return state.replace(walls=walls_mod.fit_capacity(w, state.particles, float(state.nlist.skin)))
 
 
 def sample_from_packing(path) -> genesis.Sample:

@@ -264,7 +264,9 @@ def generate(
     nl = neighbours.allocate(p.pos, p.radius, skin, lo, hi, max_radius=1.15 * float(np.max(r_final)),
                              pair_capacity=8 * n, contact_capacity=8 * n)  # all pairs touch: every slot
     state = init_state(p, walls, skin=skin)
-    state = state.replace(nlist=nl, contacts=linear_contact.init_history(nl.i.shape[0], dtype))
+    # The spheres grow into the walls: room for a full layer on every face from the start.
+    state = state.replace(nlist=nl, contacts=linear_contact.init_history(nl.i.shape[0], dtype),
+                          walls=walls_mod.with_capacity(state.walls, walls_mod.layer_capacity(walls, r_final)))
     total = 0
 
     def relax(st, f):

@@ -351,6 +351,26 @@ def touching_now(nl: NeighbourList, pos, radius) -> jnp.ndarray:
     return nl.valid & (jnp.sum(d * d, axis=-1) < reach * reach)
 
 
+def compact(flags: jnp.ndarray, size: int) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """Indices of the set ``flags`` (M,) bool, ascending, in ``size`` entries, then M, M + 1,
+    ... (out of range); and their count () int32 (may exceed ``size``: the rest are cut).
+
+    As in ``build``: the flags packed into 32-bit words, a prefix count over the M / 32
+    words, a binary search per entry and a popcount search in its word (1.6x faster on CPU
+    than a prefix count over the M flags and a search; ``jnp.nonzero`` is 3x slower).
+    """
+    m = flags.shape[0]
+    n_words = max(-(-m // 32), 1)
+    words = _pack_bits(jnp.pad(flags, (0, 32 * n_words - m)).reshape(n_words, 32))[:, 0]
+    per_word = jax.lax.population_count(words).astype(jnp.int32)
+    upto = jnp.cumsum(per_word)
+    count = upto[-1]
+    k = jnp.arange(size, dtype=jnp.int32)
+    w = jnp.minimum(jnp.searchsorted(upto, k, side="right", method="scan_unrolled"), n_words - 1).astype(jnp.int32)
+    index = 32 * w + _select_bit(words[w], k - (upto[w] - per_word[w]))
+    return jnp.where(k < count, index, m + k), count
+
+
 def contact_slots(nl: NeighbourList, pos: jnp.ndarray, radius: jnp.ndarray):
     """The slots whose spheres touch: (slots (C,) int32, picked (C,) bool, nl). Jit-able.
 
@@ -361,22 +381,9 @@ def contact_slots(nl: NeighbourList, pos: jnp.ndarray, radius: jnp.ndarray):
     picked: the host must grow the list and redo the chunk); ``nl.peak_contacts`` records
     the most seen. Cost O(P): a distance test, a bit count and C binary searches.
     """
-    cap_c, cap_p = nl.contact_capacity, nl.capacity
-    touch = touching_now(nl, pos, radius)
-    # Compaction as in ``build``: flags packed into 32-bit words, a prefix count over the
-    # words (P / 32 of them), a binary search per entry and a popcount search in its word
-    # (measured 1.6x faster than a prefix count over the P flags and a search).
-    n_words = -(-cap_p // 32)
-    words = _pack_bits(jnp.pad(touch, (0, 32 * n_words - cap_p)).reshape(n_words, 32))[:, 0]
-    per_word = jax.lax.population_count(words).astype(jnp.int32)
-    upto = jnp.cumsum(per_word)
-    count = upto[-1]
-    k = jnp.arange(cap_c, dtype=jnp.int32)
-    w = jnp.minimum(jnp.searchsorted(upto, k, side="right", method="scan_unrolled"), n_words - 1).astype(jnp.int32)
-    slots = 32 * w + _select_bit(words[w], k - (upto[w] - per_word[w]))
-    picked = k < count
-    slots = jnp.where(picked, slots, cap_p + k)
-    nl = nl.replace(overflow=nl.overflow | (count > cap_c), peak_contacts=jnp.maximum(nl.peak_contacts, count))
+    slots, count = compact(touching_now(nl, pos, radius), nl.contact_capacity)
+    picked = jnp.arange(nl.contact_capacity) < count
+    nl = nl.replace(overflow=nl.overflow | (count > nl.contact_capacity), peak_contacts=jnp.maximum(nl.peak_contacts, count))
     return slots, picked, nl
 
 

@@ -265,7 +265,7 @@ def step(state: SimState, model: Model) -> tuple[SimState, StepInfo]:
     g_w = walls_mod.of_spheres(p, walls, dt)
     f_w, w_hist = linear_contact.forces(g_w, walls_mod.shear_history(walls), model.wall_contact)
     k_w = linear_contact.stiffness(g_w, w_hist, model.wall_contact).translational
-    walls = walls.replace(shear=w_hist.shear.reshape(walls.shear.shape))
+    walls = walls.replace(shear=w_hist.shear)
 
     force, moment = accumulate(n, [(g, f_c), (g_b, f_pair)], p.pos)
     fw, mw = wall_accumulate(n, g_w, f_w, p.pos)
@@ -339,18 +339,15 @@ def init_state(
     capacity_factor: float = 1.5,
 ) -> SimState:
     """Assemble a SimState on the host: allocates the neighbour list of the unbonded pairs
-    (skin defaults to 0.2 x the smallest radius) and zero contact history (also for the
-    bonded pairs, if ``bonds.contact`` is None)."""
+    (skin defaults to 0.2 x the smallest radius), zero contact history (also for the
+    bonded pairs, if ``bonds.contact`` is None) and fits the walls' candidate capacity
+    (``walls.fit_capacity``)."""
     dtype = particles.pos.dtype
-    # Wall capacity: a face can touch at most area / (pi r_min^2) non-overlapping spheres.
-    r = np.asarray(particles.radius)
-    edge = np.asarray(walls.position[1::2] - walls.position[0::2])
-    layer = int(np.ceil(np.prod(np.sort(edge)[1:]) / (np.pi * r.min() ** 2)))
-    walls = walls_mod.with_capacity(walls, min(particles.n, layer + 16))
     rmin = float(jnp.min(particles.radius))
     skin = 0.2 * rmin if skin is None else float(skin)
     if not skin > 0:
         raise ValueError(f"neighbour skin must be positive, got {skin} m")
+    walls = walls_mod.fit_capacity(walls, particles, skin)
     lo = walls.position[0::2]
     hi = walls.position[1::2]
     if bonds is None:

@@ -38,19 +38,23 @@ class Walls:
     servo_integral:(6,) m/s   accumulated integral part of the outward servo speed
     force:         (6,) N     normal force of the last step (compression positive)
     stiffness:     (6,) N/m   summed normal stiffness of the wall's contacts, last step
-    overflow:      () bool    sticky: a wall had more candidate spheres than ``capacity``
-    near:          (6, K) int32 candidate spheres of each wall, ascending, ``PAD`` after the
-                              last (K = capacity): every sphere within 1.5 skin of the wall
-                              at the last selection (``refresh``)
+    overflow:      () bool    sticky: the walls had more candidate spheres than ``capacity``
+    near:          (K,) int32 candidate sphere-wall pairs as wall * N + sphere, ascending, ``PAD``
+                              after the last (K = capacity): every sphere within 1.5 skin of an
+                              active wall at the last selection (``refresh``)
     near_at:       (6,) m     wall positions at that selection (inf: select at the next step)
-    shear:         (6, K, 3) N sphere-wall shear force history, one row per candidate
-    capacity:      static int most candidate spheres per wall (grown on the host on overflow)
+    near_active:   (6,) bool  ``active`` at that selection (a change reselects)
+    shear:         (K, 3) N   sphere-wall shear force history, one row per candidate pair
+    capacity:      static int most candidate pairs of all walls together (grown on the host
+                              on overflow; ``fit_capacity`` sizes it for the active walls)
 
     Candidates (a Verlet list for the walls): a sphere that touches a wall is within
     1.5 skin of it at the last selection, because selections happen whenever the neighbour
     list rebuilds (so a sphere has moved by at most skin since: skin / 2 since the list's
-    build and skin / 2 from there to the selection) and whenever a wall has moved by more
-    than skin / 2. The touching test itself is exact every step.
+    build and skin / 2 from there to the selection), whenever a wall has moved by more
+    than skin / 2 and whenever a wall is switched on or off. Inactive walls have no
+    candidates (a uniaxial test evaluates its two platens' spheres only). The touching
+    test itself is exact every step.
     """
 
     position: jnp.ndarray
@@ -68,17 +72,18 @@ class Walls:
     overflow: jnp.ndarray
     near: jnp.ndarray
     near_at: jnp.ndarray
+    near_active: jnp.ndarray
     shear: jnp.ndarray
     capacity: int = static_field(default=64)
 
 
-PAD = np.iinfo(np.int32).max  # padding of ``Walls.near`` (sorts after every sphere index)
+PAD = np.iinfo(np.int32).max  # padding of ``Walls.near`` (sorts after every pair)
 
 
 def box_walls(lo, hi, dtype=jnp.float64, gain: float = 0.5, max_speed: float = 1.0, capacity: int = 64,
               integral_gain: float = 0.02) -> Walls:
-    """Six fixed, active walls on the box [lo, hi] (each (3,) m), each able to touch
-    ``capacity`` spheres before the overflow flag grows it."""
+    """Six fixed, active walls on the box [lo, hi] (each (3,) m), with room for ``capacity``
+    candidate sphere-wall pairs before the overflow flag grows it (``init_state`` fits it)."""
     lo = np.asarray(lo, float)
     hi = np.asarray(hi, float)
     if lo.shape != (3,) or hi.shape != (3,) or not np.all(hi > lo):
@@ -94,8 +99,8 @@ def box_walls(lo, hi, dtype=jnp.float64, gain: float = 0.5, max_speed: float = 1
         target_stress=z, gain=jnp.asarray(gain, dtype), max_speed=jnp.asarray(max_speed, dtype),
         integral_gain=jnp.asarray(integral_gain, dtype), servo_integral=z,
         force=z, stiffness=z, overflow=jnp.zeros((), bool),
-        near=jnp.full((6, int(capacity)), PAD, jnp.int32), near_at=jnp.full(6, jnp.inf, dtype),
-        shear=jnp.zeros((6, int(capacity), 3), dtype), capacity=int(capacity),
+        near=jnp.full((int(capacity),), PAD, jnp.int32), near_at=jnp.full(6, jnp.inf, dtype),
+        near_active=jnp.ones(6, bool), shear=jnp.zeros((int(capacity), 3), dtype), capacity=int(capacity),
     )
 
 
@@ -122,83 +127,100 @@ def strains(w: Walls) -> jnp.ndarray:
     return (l0 - lengths(w)) / l0
 
 
-def _select(p: Particles, w: Walls, margin) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """(6, K) candidates of each wall (gap below ``margin`` m, ascending, PAD after) and
-    their counts (6,), by ``lax.top_k`` of the keys N - k (XLA's partial sort; a prefix
-    count with ``jnp.nonzero`` is a serial scatter over N on CPU). float32 keys are exact
-    below 2^24 particles."""
-    n = p.n
-    if n >= 2**24:
-        raise ValueError(f"walls: {n} particles; the wall contact selection handles fewer than 2**24")
+def _close(p: Particles, w: Walls, margin) -> jnp.ndarray:
+    """(6, N) bool: sphere within ``margin`` m of an active wall."""
     axis = jnp.asarray(AXIS)
     inward = jnp.asarray(INWARD, p.pos.dtype)
-    gap = inward[:, None] * (p.pos[:, axis].T - w.position[:, None]) - p.radius[None, :]  # (6, N)
-    close = gap < margin
-    key = jnp.where(close, (n - jnp.arange(n)).astype(jnp.float32), jnp.float32(-1))
-    top, _ = jax.lax.top_k(key, w.capacity)
-    near = jnp.where(top > 0, n - top.astype(jnp.int32), PAD)
-    return near, jnp.sum(close, axis=1)
+    gap = inward[:, None] * (p.pos[:, axis].T - w.position[:, None]) - p.radius[None, :]
+    return (gap < margin) & w.active[:, None]
+
+
+def _select(p: Particles, w: Walls, margin) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """(K,) candidate pairs wall * N + sphere (ascending, PAD after) of the spheres within
+    ``margin`` m of an active wall, and their count () (``neighbours.compact``)."""
+    n = p.n
+    if 6 * n >= PAD:
+        raise ValueError(f"walls: {n} particles; the wall candidates handle fewer than {PAD // 6}")
+    index, count = neighbours.compact(_close(p, w, margin).reshape(-1), w.capacity)
+    return jnp.where(index < 6 * n, index, PAD).astype(jnp.int32), count
 
 
 def refresh(w: Walls, p: Particles, skin, force) -> Walls:
     """Reselect the wall candidates if ``force`` (() bool: the neighbour list rebuilds in
-    this step) or a wall moved by more than skin / 2 since the last selection; the shear
-    history follows each sphere (a new candidate starts at zero). More candidates than
-    ``capacity`` on a wall sets ``overflow``. Jit-able (``lax.cond``)."""
-    moved = jnp.any(jnp.abs(w.position - w.near_at) > 0.5 * skin)
+    this step), a wall moved by more than skin / 2 since the last selection or a wall was
+    switched on or off; the shear history follows each pair (a new candidate starts at
+    zero). More candidates than ``capacity`` set ``overflow``. Jit-able (``lax.cond``)."""
+    moved = jnp.any(jnp.abs(w.position - w.near_at) > 0.5 * skin) | jnp.any(w.active != w.near_active)
 
     def select(w):
         near, count = _select(p, w, 1.5 * skin)
-        # Per wall, the old candidates (ascending, PAD last) are the keys of their history.
-        shear = jax.vmap(lambda old, h, new: neighbours.history_by_key(old, h, new, new != PAD))(w.near, w.shear, near)
-        return w.replace(near=near, near_at=w.position, shear=shear,
-                         overflow=w.overflow | jnp.any(count > w.capacity))
+        # The old candidates (ascending, PAD last) are the keys of their history.
+        shear = neighbours.history_by_key(w.near, w.shear, near, near != PAD)
+        return w.replace(near=near, near_at=w.position, near_active=w.active, shear=shear,
+                         overflow=w.overflow | (count > w.capacity))
 
     return jax.lax.cond(force | moved, select, lambda w: w, w)
 
 
+def fit_capacity(w: Walls, p: Particles, skin: float, factor: float = 1.5) -> Walls:
+    """The walls with a capacity for ``factor`` times the candidates of the active walls
+    now (at least 64, a multiple of 8), host side. Kept as it is if that is within a factor
+    2 above the fitted size (no recompilation for small changes); candidates reselected at
+    the next step either way."""
+    count = int(jnp.sum(_close(p, w, 1.5 * float(skin))))
+    fitted = -(-max(64, int(np.ceil(factor * count))) // 8) * 8
+    if fitted <= w.capacity <= 2 * fitted:
+        return w.replace(near_at=jnp.full(6, jnp.inf, w.near_at.dtype))
+    return with_capacity(w, fitted)
+
+
+def layer_capacity(w: Walls, radius) -> int:
+    """The most spheres of ``radius`` (N,) m that can touch the active faces: a face holds at
+    most area / (pi r_min^2) non-overlapping spheres (plus 16 per face), host side. For
+    scenes whose candidates will grow far beyond today's (genesis: radii expanding)."""
+    r_min = float(np.min(np.asarray(radius)))
+    areas = np.asarray(face_areas(w))[np.asarray(w.active)]
+    per_face = np.minimum(np.ceil(areas / (np.pi * r_min**2)) + 16, np.asarray(radius).size)
+    return max(64, int(per_face.sum()))
+
+
 def of_spheres(p: Particles, w: Walls, dt) -> PairGeometry:
-    """Geometry of the sphere-wall pairs of the candidates ``w.near`` (6 K, wall-major).
+    """Geometry of the sphere-wall pairs of the candidates ``w.near`` (K).
 
     Body i is the wall (translating with its velocity), body j the sphere. Valid: the
     touching candidates of active walls. ``w`` must be refreshed (``refresh``).
     """
-    k_cap = w.capacity
+    n = p.n
     dtype = p.pos.dtype
-    axis = jnp.asarray(AXIS)
-    inward = jnp.asarray(INWARD, dtype)
     real = w.near != PAD
-    pick = jnp.where(real, w.near, 0)  # (6, K)
-    x = p.pos[pick]  # (6, K, 3)
-    r = p.radius[pick]
-    normal6 = jnp.zeros((6, 3), dtype).at[jnp.arange(6), axis].set(inward)
-    normal = jnp.broadcast_to(normal6[:, None, :], (6, k_cap, 3))
-    coord = jnp.take_along_axis(x, jnp.broadcast_to(axis[:, None, None], (6, k_cap, 1)), axis=2)[..., 0]
-    dist = inward[:, None] * (coord - w.position[:, None])
+    flat = jnp.where(real, w.near, 0)
+    wall, sphere = flat // n, flat % n
+    axis = jnp.asarray(AXIS)[wall]
+    inward = jnp.asarray(INWARD, dtype)[wall]
+    e_axis = jnp.eye(3, dtype=dtype)[axis]  # (K, 3)
+    normal = inward[:, None] * e_axis
+    x = p.pos[sphere]
+    r = p.radius[sphere]
+    coord = jnp.sum(x * e_axis, axis=-1)
+    dist = inward * (coord - w.position[wall])
     overlap = r - dist
-    valid = real & w.active[:, None] & (overlap > 0)
-    cp = x - (r - 0.5 * jnp.maximum(overlap, 0.0))[..., None] * normal
-    om = p.omega[pick]
-    v_sphere = p.vel[pick] + jnp.cross(om, cp - x)
-    e_axis = jnp.zeros((6, 3), dtype).at[jnp.arange(6), axis].set(1.0)
-    v_wall = (w.velocity[:, None] * e_axis)[:, None, :]  # (6, 1, 3)
-    du = (v_sphere - v_wall) * dt
+    valid = real & w.active[wall] & (overlap > 0)
+    cp = x - (r - 0.5 * jnp.maximum(overlap, 0.0))[:, None] * normal
+    om = p.omega[sphere]
+    v_sphere = p.vel[sphere] + jnp.cross(om, cp - x)
+    du = (v_sphere - w.velocity[wall][:, None] * e_axis) * dt
     dtheta = om * dt
-    flat = lambda a: a.reshape((6 * k_cap,) + a.shape[2:])
-    vf = flat(valid)
     return PairGeometry(
-        i=jnp.repeat(jnp.arange(6, dtype=jnp.int32), k_cap), j=flat(pick).astype(jnp.int32),
-        valid=vf, normal=flat(normal), distance=flat(dist),
-        overlap=jnp.where(vf, flat(overlap), -1.0), contact_point=flat(cp),
-        r_min=flat(r), length=flat(r),
-        du=jnp.where(vf[:, None], flat(du), 0.0), dtheta=jnp.where(vf[:, None], flat(dtheta), 0.0),
-        frame_twist=jnp.where(vf, 0.5 * jnp.sum(flat(dtheta) * flat(normal), axis=-1), 0.0),
+        i=wall.astype(jnp.int32), j=sphere.astype(jnp.int32), valid=valid, normal=normal, distance=dist,
+        overlap=jnp.where(valid, overlap, -1.0), contact_point=cp, r_min=r, length=r,
+        du=jnp.where(valid[:, None], du, 0.0), dtheta=jnp.where(valid[:, None], dtheta, 0.0),
+        frame_twist=jnp.where(valid, 0.5 * jnp.sum(dtheta * normal, axis=-1), 0.0),
     )
 
 
 def shear_history(w: Walls) -> linear_contact.History:
-    """The wall contacts' history as the linear contact law takes it (6 K rows)."""
-    return linear_contact.History(shear=w.shear.reshape(-1, 3))
+    """The wall contacts' history as the linear contact law takes it (K rows)."""
+    return linear_contact.History(shear=w.shear)
 
 
 def advance(w: Walls, normal_force: jnp.ndarray, stiffness: jnp.ndarray, dt) -> Walls:
@@ -227,13 +249,14 @@ def advance(w: Walls, normal_force: jnp.ndarray, stiffness: jnp.ndarray, dt) -> 
 
 
 def with_capacity(w: Walls, capacity: int) -> Walls:
-    """The same walls with another candidate capacity and the overflow flag cleared; the
+    """The same walls with room for ``capacity`` candidate pairs (rounded up to a multiple of
+    8: XLA's CPU code rounds a shorter tail differently) and the overflow flag cleared; the
     candidates and their shear history are kept (cut or padded) and reselected at the next
-    step, which carries the history over by sphere."""
-    c = int(capacity)
+    step, which carries the history over by pair."""
+    c = -(-int(capacity) // 8) * 8
     k = min(c, w.capacity)
-    near = jnp.full((6, c), PAD, jnp.int32).at[:, :k].set(w.near[:, :k])
-    shear = jnp.zeros((6, c, 3), w.shear.dtype).at[:, :k].set(w.shear[:, :k])
+    near = jnp.full((c,), PAD, jnp.int32).at[:k].set(w.near[:k])
+    shear = jnp.zeros((c, 3), w.shear.dtype).at[:k].set(w.shear[:k])
     return Walls(**{**{f: getattr(w, f) for f in w.__dataclass_fields__}, "capacity": c,
                     "overflow": jnp.zeros((), bool), "near": near, "shear": shear,
                     "near_at": jnp.full(6, jnp.inf, w.near_at.dtype)})
@@ -242,4 +265,4 @@ def with_capacity(w: Walls, capacity: int) -> Walls:
 def reaction(geom: PairGeometry, force_on_sphere: jnp.ndarray, n: int) -> jnp.ndarray:
     """(6,) normal force on each wall from the sphere-wall forces (compression positive)."""
     fn = jnp.sum(force_on_sphere * geom.normal, axis=-1)  # push on the sphere away from the wall
-    return jnp.sum(fn.reshape(6, -1), axis=1)  # the pairs are wall-major
+    return jax.ops.segment_sum(fn, geom.i, num_segments=6)  # padded rows carry zero force

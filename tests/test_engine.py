@@ -317,7 +317,7 @@ def box(wall_capacity: int):
 
 @pytest.fixture(scope="module")
 def servo_run():
-    s = box(24)
+    s = box(128)
     mdl = MicroParams(damping=0.7).model(1e-7)
     mdl = mdl.replace(dt=jnp.asarray(0.5 * critical_timestep(s, mdl)))
     return s, mdl, *run(s, mdl, 3200, record_every=REC, chunk_records=CHUNK)
@@ -344,12 +344,13 @@ def test_servo_walls_hold_target_stress(servo_run):
 
 
 def test_wall_overflow_grows_and_matches_large_capacity(servo_run):
-    """16 spheres touch each face; a capacity of 12 overflows in the first chunk, run
-    doubles it and redoes the chunk: the result equals the run that never overflowed."""
+    """16 spheres touch each face, 96 candidate pairs in all; room for 48 overflows in the
+    first chunk, run doubles it and redoes the chunk: the result equals the run that
+    never overflowed (room for 128)."""
     _, mdl, ref, _ = servo_run
-    s = box(12)
+    s = box(48)
     out, h = run(s, mdl, 3200, record_every=REC, chunk_records=CHUNK)
-    assert out.walls.capacity == 24 and not bool(out.walls.overflow)
+    assert out.walls.capacity == 96 and not bool(out.walls.overflow)
     np.testing.assert_allclose(np.asarray(out.particles.pos), np.asarray(ref.particles.pos), rtol=0, atol=1e-15)
     np.testing.assert_allclose(np.asarray(out.walls.position), np.asarray(ref.walls.position), rtol=0, atol=1e-15)
 
@@ -375,10 +376,12 @@ def test_wall_candidates_hold_every_touching_sphere_and_reselection_changes_noth
     _, mdl, out, _ = servo_run
     pos, r = np.asarray(out.particles.pos), np.asarray(out.particles.radius)
     wp, near = np.asarray(out.walls.position), np.asarray(out.walls.near)
+    near = near[near != walls_mod.PAD]
+    assert np.all(np.diff(near) > 0)  # ascending pairs wall * N + sphere
     for w in range(6):
         inward = 1.0 if w % 2 == 0 else -1.0
         touching = set(np.flatnonzero(r - inward * (pos[:, w // 2] - wp[w]) > 0).tolist())
-        assert len(touching) >= 4 and touching <= set(near[w][near[w] != walls_mod.PAD].tolist())
+        assert len(touching) >= 4 and touching <= set((near[near // len(r) == w] % len(r)).tolist())
     rough = mdl.replace(wall_contact=mdl.wall_contact.replace(friction=jnp.asarray(0.5)))
     s = out.replace(particles=out.particles.replace(vel=out.particles.vel + 1e-3))  # slide on the walls
     for _ in range(5):
@@ -386,11 +389,38 @@ def test_wall_candidates_hold_every_touching_sphere_and_reselection_changes_noth
     assert np.abs(np.asarray(s.walls.shear)).max() > 0
     a, _ = _step(s, rough)
     for other in (s.replace(walls=s.walls.replace(near_at=jnp.full(6, jnp.inf))),
-                  s.replace(walls=walls_mod.with_capacity(s.walls, 48))):
+                  s.replace(walls=walls_mod.with_capacity(s.walls, 2 * s.walls.capacity))):
         b, _ = _step(other, rough)
         for x, y in ((a.particles.pos, b.particles.pos), (a.particles.vel, b.particles.vel),
                      (a.particles.omega, b.particles.omega), (a.walls.force, b.walls.force)):
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_switching_a_wall_off_and_on_reselects_its_candidates_and_fit_capacity_sizes_them(servo_run):
+    """A wall switched off loses its candidates at the next step (and exerts nothing); switched
+    on again, every sphere touching it is a candidate at once and it pushes again.
+    fit_capacity sizes the list at 1.5 x the candidates of the active walls (at least 64,
+    a multiple of 8) and keeps a capacity within a factor 2 above that."""
+    _, mdl, out, _ = servo_run
+    n = out.particles.n
+    pairs = lambda s: np.asarray(s.walls.near)[np.asarray(s.walls.near) != walls_mod.PAD]  # noqa: E731
+    assert set((pairs(out) // n).tolist()) == set(range(6))
+    off, _ = _step(out.replace(walls=out.walls.replace(active=out.walls.active.at[0].set(False))), mdl)
+    assert 0 not in set((pairs(off) // n).tolist()) and float(off.walls.force[0]) == 0.0
+    on, _ = _step(off.replace(walls=off.walls.replace(active=off.walls.active.at[0].set(True))), mdl)
+    pos, r = np.asarray(off.particles.pos), np.asarray(off.particles.radius)
+    touching = set(np.flatnonzero(r - (pos[:, 0] - float(off.walls.position[0])) > 0).tolist())
+    assert len(touching) >= 4 and touching <= set((pairs(on)[pairs(on) // n == 0] % n).tolist())
+    assert float(on.walls.force[0]) > 0
+    skin = float(out.nlist.skin)
+    count = len(pairs(out))  # the candidates of six walls, selected at the same skin
+    fitted = -(-max(64, int(np.ceil(1.5 * count))) // 8) * 8
+    small = walls_mod.with_capacity(out.walls, 8)
+    for have, want in ((8, fitted), (2 * fitted, 2 * fitted), (4 * fitted, fitted)):
+        w = walls_mod.with_capacity(out.walls, have)
+        assert walls_mod.fit_capacity(w, out.particles, skin).capacity == want
+    z_only = out.walls.replace(active=jnp.array([False] * 4 + [True] * 2))
+    assert walls_mod.fit_capacity(small.replace(active=z_only.active), out.particles, skin).capacity == 64
 
 
 # ---------------------------------------------------------------- neighbour list inside runs

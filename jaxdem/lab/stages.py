@@ -109,7 +109,8 @@ def apply_stage_walls(state: SimState, stage: Stage) -> SimState:
                   velocity=jnp.asarray(vel, dtype), target_stress=jnp.asarray(target, dtype))
     if stage.reset_strain:
         w = w.replace(initial=w.position)
-    return state.replace(walls=w)
+    # Another set of active walls: candidates for those (refit only if far off).
+    return state.replace(walls=walls_mod.fit_capacity(w, state.particles, float(state.nlist.skin)))
 
 
 def axis_stress(wall_stress: np.ndarray) -> np.ndarray:
