@@ -383,7 +383,8 @@ def contact_slots(nl: NeighbourList, pos: jnp.ndarray, radius: jnp.ndarray):
     """
     slots, count = compact(touching_now(nl, pos, radius), nl.contact_capacity)
     picked = jnp.arange(nl.contact_capacity) < count
-    nl = nl.replace(overflow=nl.overflow | (count > nl.contact_capacity), peak_contacts=jnp.maximum(nl.peak_contacts, count))
+    nl = nl.replace(overflow=nl.overflow | (count > nl.contact_capacity),
+                    peak_contacts=jnp.maximum(nl.peak_contacts, count))
     return slots, picked, nl
 
 
@@ -598,12 +599,12 @@ def grow(nl: NeighbourList, pos, radius, factor: float = 2.0) -> NeighbourList:
     """A larger list, built at ``pos``/``radius``, for use after ``nl.overflow`` (host side).
 
     Each capacity that was short (pairs, candidates per particle, touching slots: at the
-    peaks recorded since allocation or at ``pos``) becomes ``factor`` times what was needed; a grid whose cells are narrower
-    than the cutoff of ``radius`` is redrawn. If nothing was short, both capacities
-    are multiplied by ``factor``, so repeated calls always make progress. Pass the
-    list that overflowed (its peaks say by how much). The result has ``overflow``
-    False: rebuild it at the chunk's saved start with ``build`` and carry history
-    from the start's list with ``remap_history``.
+    peaks recorded since allocation or at ``pos``) becomes ``factor`` times what was
+    needed; a grid whose cells are narrower than the cutoff of ``radius`` is redrawn.
+    If nothing was short, every capacity is multiplied by ``factor``, so repeated calls
+    always make progress. Pass the list that overflowed (its peaks say by how much).
+    The result has ``overflow`` False: rebuild it at the chunk's saved start with
+    ``build`` and carry history from the start's list with ``remap_history``.
     """
     pos, radius = _host_inputs(pos, radius, "grow")
     if pos.shape[0] != nl.n_particles:
