@@ -337,6 +337,15 @@ def needs_rebuild(nl: NeighbourList, pos: jnp.ndarray, radius: jnp.ndarray | Non
     return jnp.max(move) > 0.5 * nl.skin
 
 
+def vector_multiple(n: int) -> int:
+    """``n`` rounded up to a multiple of 8, for the capacities of per-step compacted arrays
+    (touching slots, wall candidates): XLA's CPU code computes a tail shorter than its
+    vector width with scalar instructions that round differently (measured: 5 or 9 touching
+    slots against 8 or 16 differ in the last bit), so every entry gets the same arithmetic
+    whatever the capacity."""
+    return -(-int(n) // 8) * 8
+
+
 # Slots within this relative margin of touching are picked too: the pick and the law compute
 # the distance in different fusions, so a pair touching by a rounding error is never missed
 # (a picked pair that does not touch gets zero force from the law).
@@ -519,10 +528,7 @@ def _new_list(pos, radius, skin, origin, cell, dims, cand_cap, pair_cap, exclude
     if contact_cap is None:  # room for the pairs touching now, and for an eighth of the slots
         touching = int(jnp.sum(touching_now(nl, jnp.asarray(pos), jnp.asarray(radius, dt))))
         contact_cap = max(math.ceil(factor * touching), pair_cap // 8, 16)
-    # A multiple of 8: XLA's CPU code computes a tail shorter than its vector width with
-    # scalar instructions that round differently (measured: C = 5 or 9 against C = 8 or
-    # 16 differ in the last bit), so every touching slot gets the same arithmetic for any C.
-    return nl.replace(contact_capacity=int(min(-(-int(contact_cap) // 8) * 8, pair_cap)))
+    return nl.replace(contact_capacity=min(vector_multiple(contact_cap), pair_cap))
 
 
 

@@ -168,7 +168,7 @@ def fit_capacity(w: Walls, p: Particles, skin: float, factor: float = 1.5) -> Wa
     2 above the fitted size (no recompilation for small changes); candidates reselected at
     the next step either way."""
     count = int(jnp.sum(_close(p, w, 1.5 * float(skin))))
-    fitted = -(-max(64, int(np.ceil(factor * count))) // 8) * 8
+    fitted = neighbours.vector_multiple(max(64, int(np.ceil(factor * count))))
     if fitted <= w.capacity <= 2 * fitted:
         return w.replace(near_at=jnp.full(6, jnp.inf, w.near_at.dtype))
     return with_capacity(w, fitted)
@@ -249,11 +249,11 @@ def advance(w: Walls, normal_force: jnp.ndarray, stiffness: jnp.ndarray, dt) -> 
 
 
 def with_capacity(w: Walls, capacity: int) -> Walls:
-    """The same walls with room for ``capacity`` candidate pairs (rounded up to a multiple of
-    8: XLA's CPU code rounds a shorter tail differently) and the overflow flag cleared; the
-    candidates and their shear history are kept (cut or padded) and reselected at the next
-    step, which carries the history over by pair."""
-    c = -(-int(capacity) // 8) * 8
+    """The same walls with room for ``capacity`` candidate pairs (rounded up by
+    ``neighbours.vector_multiple``) and the overflow flag cleared; the candidates and their
+    shear history are kept (cut or padded) and reselected at the next step, which carries
+    the history over by pair."""
+    c = neighbours.vector_multiple(capacity)
     k = min(c, w.capacity)
     near = jnp.full((c,), PAD, jnp.int32).at[:k].set(w.near[:k])
     shear = jnp.zeros((c, 3), w.shear.dtype).at[:k].set(w.shear[:k])

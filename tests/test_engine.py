@@ -419,8 +419,8 @@ def test_switching_a_wall_off_and_on_reselects_its_candidates_and_fit_capacity_s
     for have, want in ((8, fitted), (2 * fitted, 2 * fitted), (4 * fitted, fitted)):
         w = walls_mod.with_capacity(out.walls, have)
         assert walls_mod.fit_capacity(w, out.particles, skin).capacity == want
-    z_only = out.walls.replace(active=jnp.array([False] * 4 + [True] * 2))
-    assert walls_mod.fit_capacity(small.replace(active=z_only.active), out.particles, skin).capacity == 64
+    z_only = small.replace(active=jnp.array([False] * 4 + [True] * 2))
+    assert walls_mod.fit_capacity(z_only, out.particles, skin).capacity == 64
 
 
 # ---------------------------------------------------------------- neighbour list inside runs
