@@ -167,6 +167,10 @@ def fit_capacity(w: Walls, p: Particles, skin: float, factor: float = 1.5) -> Wa
     now (at least 64, a multiple of 8), host side. Kept as it is if that is within a factor
     2 above the fitted size (no recompilation for small changes); candidates reselected at
     the next step either way."""
+    if not float(skin) > 0:
+        raise ValueError(f"walls.fit_capacity: skin must be > 0 m, got {skin!r}")
+    if not factor >= 1:
+        raise ValueError(f"walls.fit_capacity: factor must be >= 1, got {factor!r}")
     count = int(jnp.sum(_close(p, w, 1.5 * float(skin))))
     fitted = neighbours.vector_multiple(max(64, int(np.ceil(factor * count))))
     if fitted <= w.capacity <= 2 * fitted:
@@ -253,6 +257,8 @@ def with_capacity(w: Walls, capacity: int) -> Walls:
     ``neighbours.vector_multiple``) and the overflow flag cleared; the candidates and their
     shear history are kept (cut or padded) and reselected at the next step, which carries
     the history over by pair."""
+    if int(capacity) != capacity or capacity < 1:
+        raise ValueError(f"walls.with_capacity: capacity must be a positive integer, got {capacity!r}")
     c = neighbours.vector_multiple(capacity)
     k = min(c, w.capacity)
     near = jnp.full((c,), PAD, jnp.int32).at[:k].set(w.near[:k])

@@ -421,6 +421,11 @@ def test_switching_a_wall_off_and_on_reselects_its_candidates_and_fit_capacity_s
         assert walls_mod.fit_capacity(w, out.particles, skin).capacity == want
     z_only = small.replace(active=jnp.array([False] * 4 + [True] * 2))
     assert walls_mod.fit_capacity(z_only, out.particles, skin).capacity == 64
+    for bad, match in ((lambda: walls_mod.fit_capacity(out.walls, out.particles, -skin), "skin must be > 0"),
+                       (lambda: walls_mod.fit_capacity(out.walls, out.particles, skin, 0.5), "factor must be >= 1"),
+                       (lambda: walls_mod.with_capacity(out.walls, 0), "capacity must be a positive integer")):
+        with pytest.raises(ValueError, match=match):
+            bad()
 
 
 # ---------------------------------------------------------------- neighbour list inside runs
