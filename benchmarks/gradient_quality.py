@@ -78,7 +78,7 @@ def preload(p, sts, dt, steps):
 def history_fn(n_records, record_every):
     """jit'd (x, state, model, scores, base) -> (sigma (K,), d sigma / d ln x (K, n)): forward mode."""
     def sigma(logx, state, model, scores, base):
-        s, m = grad._apply(jnp.exp(logx), NAMES, state, model, scores, base)
+        s, m = grad.apply_params(jnp.exp(logx), NAMES, state, model, scores, base)
         _, rec = simulate(s, m, n_records, record_every)
         return jnp.mean(rec.wall_stress[:, 4:6], axis=1)
 
@@ -89,7 +89,7 @@ def history_fn(n_records, record_every):
 
 def study(p, st, dt, softening, val, jac, fd_steps, which):
     """sigma history, forward-mode log-derivatives (K, n) and central differences {h: (K, n)}."""
-    _, model, scores, base, x0 = grad._prepare(st, p, NAMES, 1, 1, dt, softening, 1.0)
+    _, model, scores, base, x0 = grad.prepare(st, p, NAMES, 1, 1, dt, softening, 1.0)
     lx = jnp.log(jnp.asarray(x0))
     s0 = np.asarray(val(lx, st, model, scores, base))
     d = np.asarray(jac(lx, st, model, scores, base))
@@ -272,11 +272,11 @@ def memory(out, plt, steps=(1000, 10000, 50000), record_every=100):
     p = MicroParams()
     st = uniaxial_platens(genesis.to_state(grad.lattice_sample(2, seed=0), p), 0.05)
     dt = 0.5 * critical_timestep(st, p.model(1.0))
-    names, model, scores, base, x0 = grad._prepare(st, p, grad.DEFAULT_NAMES, 1, 1, dt, 0.0, 1.0)
+    names, model, scores, base, x0 = grad.prepare(st, p, grad.DEFAULT_NAMES, 1, 1, dt, 0.0, 1.0)
     state_bytes = sum(x.nbytes for x in jax.tree_util.tree_leaves(st))
     temp = []
     for n in steps:
-        c = grad._value_and_grad_jit.lower(jnp.asarray(x0), st, model, scores, base, names=names,
+        c = grad.value_and_grad_jit.lower(jnp.asarray(x0), st, model, scores, base, names=names,
                                            objective=grad.axial_stress, n_records=n // record_every,
                                            record_every=record_every).compile()
         temp.append(int(c.memory_analysis().temp_size_in_bytes))
@@ -297,7 +297,7 @@ def memory(out, plt, steps=(1000, 10000, 50000), record_every=100):
 
 def _peak_fd(val, p, st, dt, eps, h, which):
     """Central difference (in ln p, step h) of max_k sigma_k for the parameters ``which``."""
-    _, model, scores, base, x0 = grad._prepare(st, p, NAMES, 1, 1, dt, eps, 1.0)
+    _, model, scores, base, x0 = grad.prepare(st, p, NAMES, 1, 1, dt, eps, 1.0)
     lx = jnp.log(jnp.asarray(x0))
     out = []
     for k in which:

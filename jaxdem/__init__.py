@@ -10,7 +10,7 @@ import jaxlib
 
 # XLA CPU (jaxlib 0.10) hands reductions over a size-3 axis (dot products and norms of
 # (P, 3) vectors) to YNNPACK kernels that are much slower there than XLA's own loops:
-# turning them off doubles the speed of a step (docs/benchmarks.md). Read when the CPU
+# turning them off makes a step much faster (docs/benchmarks.md). Read when the CPU
 # backend starts, so it only applies if jaxdem is imported before jax first computes;
 # a value already in XLA_FLAGS is kept. Other jaxlib versions: untested, left alone.
 if jaxlib.__version__.startswith("0.10.") and "xla_cpu_experimental_ynn_fusion_type" not in os.environ.get("XLA_FLAGS", ""):

@@ -17,9 +17,11 @@ import numpy as np
 from jaxdem import genesis, io
 from jaxdem import walls as walls_mod
 from jaxdem.params import MicroParams
-from jaxdem.run import _simulate_jit
-from jaxdem.step import SimState
+from jaxdem.run import simulate_jit
+from jaxdem.sample import Sample
+from jaxdem.state import SimState
 from jaxdem.timestep import critical_timestep
+
 
 def uniaxial_platens(state: SimState, platen_velocity: float) -> SimState:
     """Free lateral faces, z platens closing at ``platen_velocity`` m/s each."""
@@ -31,7 +33,7 @@ def uniaxial_platens(state: SimState, platen_velocity: float) -> SimState:
     return state.replace(walls=walls_mod.fit_capacity(w, state.particles, float(state.nlist.skin)))
 
 
-def sample_from_packing(path) -> genesis.Sample:
+def sample_from_packing(path) -> Sample:
     """A sample from an .npz packing (``pos`` (N, 3) m, ``radius`` (N,) m, optional
     ``box_lo``/``box_hi``, ``bond_gap``): bonds on pairs closer than bond_gap."""
     d = np.load(path)
@@ -40,7 +42,7 @@ def sample_from_packing(path) -> genesis.Sample:
     hi = d["box_hi"] if "box_hi" in d else pos.max(0) + r.max()
     gap = float(d["bond_gap"]) if "bond_gap" in d else 0.01 * float(r.min())
     bi, bj = genesis.bond_pairs(pos, r, gap)
-    return genesis.Sample(pos=pos, radius=r, box_lo=np.asarray(lo), box_hi=np.asarray(hi), bond_i=bi, bond_j=bj,
+    return Sample(pos=pos, radius=r, box_lo=np.asarray(lo), box_hi=np.asarray(hi), bond_i=bi, bond_j=bj,
                           bond_score=np.zeros(bi.size), seed=0, report={"packing": str(path)})
 
 
@@ -58,11 +60,11 @@ def bench(
     record_every = min(record_every, steps)
     n_rec = max(1, steps // record_every)
     t0 = time.perf_counter()
-    warm, _ = _simulate_jit(state, model, n_rec, record_every)
+    warm, _ = simulate_jit(state, model, n_rec, record_every)
     jax.block_until_ready(warm)
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    out, rec = _simulate_jit(warm, model, n_rec, record_every)
+    out, rec = simulate_jit(warm, model, n_rec, record_every)
     jax.block_until_ready(out)
     run_s = time.perf_counter() - t0
     n_steps = n_rec * record_every

@@ -13,7 +13,6 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
 import jax.numpy as jnp
 import numpy as np
@@ -22,38 +21,10 @@ from jaxdem import joints, neighbours, walls as walls_mod
 from jaxdem.laws import linear_contact, parallel_bond
 from jaxdem.params import MicroParams
 from jaxdem.run import run
-from jaxdem.state import make_particles
-from jaxdem.step import Bonds, SimState, init_state
+from jaxdem.sample import Sample
+from jaxdem.scene import init_state, install_joints
+from jaxdem.state import Bonds, SimState, make_particles
 from jaxdem.timestep import critical_timestep
-
-
-@dataclass(frozen=True)
-class Sample:
-    """A bonded sample, numpy arrays in SI units.
-
-    pos (N, 3) m; radius (N,) m; box_lo, box_hi (3,) m wall positions after genesis;
-    bond_i, bond_j (B,) int32 bonded pairs (i < j); bond_score (B,) standard-normal
-    scores of the bond strengths; seed; report: porosity, coordination number, bonds,
-    floaters, steps, ...
-    """
-
-    pos: np.ndarray
-    radius: np.ndarray
-    box_lo: np.ndarray
-    box_hi: np.ndarray
-    bond_i: np.ndarray
-    bond_j: np.ndarray
-    bond_score: np.ndarray
-    seed: int
-    report: dict = field(default_factory=dict)
-
-    @property
-    def n_particles(self) -> int:
-        return int(self.pos.shape[0])
-
-    @property
-    def n_bonds(self) -> int:
-        return int(self.bond_i.shape[0])
 
 
 def select(sample: Sample, keep, box_lo, box_hi, **report) -> Sample:
@@ -87,7 +58,7 @@ def to_state(
     (in ``neighbours.pair_key`` order, not the sample's).
 
     joint_sets: ``criteria.joints.JointSet`` items (or mappings of their fields) placed in
-    the sample's box; their planes are inserted (``jaxdem.joints.install``): no bond
+    the sample's box; their planes are inserted (``jaxdem.scene.install_joints``): no bond
     crosses a plane, pairs across a plane get the smooth-joint law, with joint sides
     checking unless ``joint_sides_checking`` is False.
     """
@@ -107,7 +78,7 @@ def to_state(
     joint_sets = list(joint_sets)
     if joint_sets:
         planes = joints.planes_for(joint_sets, sample.box_lo, sample.box_hi)
-        state, _ = joints.install(state, planes, checking=joint_sides_checking)
+        state, _ = install_joints(state, planes, checking=joint_sides_checking)
     return state
 
 
@@ -285,8 +256,8 @@ def generate(
         dt = 0.5 * dt_crit
         model = model.replace(dt=jnp.asarray(dt, dtype))
     # Walls may move 1.5e-5 x the smallest radius per step: the packing must follow the
-    # walls quasi-statically as its locked-in stress is released, or it unjams (measured:
-    # 1e-4 gave coordination 3.3 and 23 % floaters at N = 1000).
+    # walls quasi-statically as its locked-in stress is released, or it unjams (a faster
+    # cap leaves a low coordination number and many floaters).
     w = state.walls.replace(servo=jnp.ones(6, bool), target_stress=jnp.full(6, iso_stress, dtype),
                             max_speed=jnp.asarray(1.5e-5 * float(np.min(r_final)) / dt, dtype))
     state = state.replace(walls=w)

@@ -11,8 +11,7 @@ The gradient is reverse mode (``jax.value_and_grad``) through the whole checkpoi
 
 * ``damping_smoothing`` (kappa, default 1): PFC's local damping uses sign(v), whose
   derivative is zero; the tangent dynamics then misses the force jump at every velocity
-  reversal and grows exponentially (measured: x1e13 over 1000 steps of elastic loading
-  of 63 spheres). ``integrate.local_damping`` with kappa > 0 replaces sign(v) near
+  reversal and grows exponentially (docs/differentiability.md). ``integrate.local_damping`` with kappa > 0 replaces sign(v) near
   reversals by a bounded smooth function. Forward runs to compare with must use the
   same kappa (``make_model``).
 * ``softening`` (eps, default 0 = brittle) of the parallel bond: with eps > 0 a bond
@@ -32,19 +31,18 @@ import functools
 import math
 import warnings
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable, Sequence
+from typing import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdem import genesis
 from jaxdem import walls as walls_mod
 from jaxdem.params import MicroParams
 from jaxdem.run import Record, simulate
-from jaxdem.step import Model, SimState
-
-if TYPE_CHECKING:
-    from jaxdem.genesis import Sample
+from jaxdem.sample import Sample
+from jaxdem.state import Model, SimState
 
 Objective = Callable[[SimState, Record], jnp.ndarray]
 
@@ -137,8 +135,12 @@ def _scores(state: SimState, params: MicroParams, names) -> tuple:
                  for s in (h.tensile_strength, h.cohesion))
 
 
-def _apply(x, names, state: SimState, model: Model, scores: tuple, base: dict) -> tuple[SimState, Model]:
-    """State and model with micro-parameter ``names[k]`` set to ``x[k]``."""
+def apply_params(x, names, state: SimState, model: Model, scores: tuple, base: dict) -> tuple[SimState, Model]:
+    """State and model with micro-parameter ``names[k]`` set to ``x[k]`` (traceable in ``x``).
+
+    ``scores`` and ``base`` come from ``prepare``: the per-bond strength scores (empty unless
+    a bond strength is among ``names``) and the strength mean and spread not in ``names``.
+    """
     for k, name in enumerate(names):
         for part, leaf in _MODEL_LEAVES.get(name, ()):
             if leaf is None:
@@ -156,17 +158,24 @@ def _apply(x, names, state: SimState, model: Model, scores: tuple, base: dict) -
 
 
 def _value(x, state, model, scores, base, names, objective, n_records, record_every):
-    s, m = _apply(x, names, state, model, scores, base)
+    s, m = apply_params(x, names, state, model, scores, base)
     final, rec = simulate(s, m, n_records, record_every)
     return objective(final, rec)
 
 
 _STATIC = ("names", "objective", "n_records", "record_every")
-_value_jit = jax.jit(_value, static_argnames=_STATIC)
-_value_and_grad_jit = jax.jit(jax.value_and_grad(_value), static_argnames=_STATIC)
+value_jit = jax.jit(_value, static_argnames=_STATIC)
+"""Compiled f(x): ``value_jit(x, state, model, scores, base, names=, objective=, n_records=,
+record_every=)``, the objective after ``simulate`` of the state and model with the
+micro-parameters ``names`` set to ``x`` (``apply_params``; the arguments from ``prepare``)."""
+value_and_grad_jit = jax.jit(jax.value_and_grad(_value), static_argnames=_STATIC)
+"""Compiled (f(x), df/dx) (reverse mode), same arguments as ``value_jit``."""
 
 
-def _prepare(state, params, names, n_records, record_every, dt, softening, damping_smoothing):
+def prepare(state, params, names, n_records, record_every, dt, softening, damping_smoothing):
+    """Check the arguments of ``micro_gradient`` and return (names, model, scores, base, x0):
+    the names as a tuple, the ``make_model`` Model, the per-bond strength scores and the
+    strength mean and spread (for ``apply_params``), and the parameter values x0 (n,)."""
     names = _check_names(names)
     if int(n_records) != n_records or n_records < 1 or int(record_every) != record_every or record_every < 1:
         raise ValueError(f"micro_gradient: n_records = {n_records} and record_every = {record_every} "
@@ -255,10 +264,10 @@ def micro_gradient(
         raise ValueError(f"micro_gradient: max_sensitivity = {max_sensitivity} must be > 0")
     if verify_step is not None and not verify_step > 0:
         raise ValueError(f"micro_gradient: verify_step = {verify_step} must be > 0")
-    names, model, scores, base, x0 = _prepare(state, params, names, n_records, record_every, dt,
+    names, model, scores, base, x0 = prepare(state, params, names, n_records, record_every, dt,
                                               softening, damping_smoothing)
     static = dict(names=names, objective=objective, n_records=int(n_records), record_every=int(record_every))
-    val, g = _value_and_grad_jit(jnp.asarray(x0), state, model, scores, base, **static)
+    val, g = value_and_grad_jit(jnp.asarray(x0), state, model, scores, base, **static)
     val, g = float(val), np.asarray(g, np.float64)
     logg = g * x0
     problems = []
@@ -280,7 +289,7 @@ def micro_gradient(
         norm = float(np.linalg.norm(logg))
         if norm > 0:
             u = logg / norm
-            fp, fm = (float(_value_jit(jnp.asarray(x0 * np.exp(s * verify_step * u)), state, model, scores, base,
+            fp, fm = (float(value_jit(jnp.asarray(x0 * np.exp(s * verify_step * u)), state, model, scores, base,
                                        **static)) for s in (1.0, -1.0))
             fd = (fp - fm) / (2 * verify_step)
             check = abs(fd - norm) / max(abs(fd), norm)
@@ -320,7 +329,7 @@ def finite_difference(
     for n, v in [("default", default), *steps.items()]:
         if not v > 0:
             raise ValueError(f"finite_difference: rel_step for {n} = {v} must be > 0")
-    names, model, scores, base, x0 = _prepare(state, params, names, n_records, record_every, dt,
+    names, model, scores, base, x0 = prepare(state, params, names, n_records, record_every, dt,
                                               softening, damping_smoothing)
     static = dict(names=names, objective=objective, n_records=int(n_records), record_every=int(record_every))
     out = {}
@@ -331,7 +340,7 @@ def finite_difference(
         for s in (1.0, -1.0):
             x = x0.copy()
             x[k] += s * h
-            f.append(float(_value_jit(jnp.asarray(x), state, model, scores, base, **static)))
+            f.append(float(value_jit(jnp.asarray(x), state, model, scores, base, **static)))
         out[name] = (f[0] - f[1]) / (2 * h)
     return out
 
@@ -339,9 +348,9 @@ def finite_difference(
 def value(state, params, objective, n_records, record_every, dt, names: Sequence[str] = DEFAULT_NAMES,
           softening=0.0, damping_smoothing=1.0) -> float:
     """f at ``params`` (one forward run; the compiled code of ``finite_difference`` for the same names)."""
-    names, model, scores, base, x0 = _prepare(state, params, names, n_records, record_every, dt,
+    names, model, scores, base, x0 = prepare(state, params, names, n_records, record_every, dt,
                                               softening, damping_smoothing)
-    return float(_value_jit(jnp.asarray(x0), state, model, scores, base, names=names, objective=objective,
+    return float(value_jit(jnp.asarray(x0), state, model, scores, base, names=names, objective=objective,
                             n_records=int(n_records), record_every=int(record_every)))
 
 
@@ -349,7 +358,7 @@ def value(state, params, objective, n_records, record_every, dt, names: Sequence
 
 
 def lattice_sample(cells: int = 2, seed: int = 0, radius: float = 1e-3, radius_spread: float = 0.05,
-                   jitter: float = 0.02, bond_gap: float = 0.2) -> "Sample":
+                   jitter: float = 0.02, bond_gap: float = 0.2) -> Sample:
     """A small bonded cube for gradient studies: an FCC lattice of ``cells``^3 unit cells
     (faces included: 63 spheres for 2 cells, 172 for 3), nearest neighbours touching at
     ``radius`` (m); radii uniform in [1 - radius_spread, 1] x radius, centres jittered by a
@@ -357,8 +366,6 @@ def lattice_sample(cells: int = 2, seed: int = 0, radius: float = 1e-3, radius_s
     to its nearest neighbour (no sphere starts overlapping another), bonds on gaps below ``bond_gap`` x radius; walls
     on the outermost sphere surfaces. Reproducible from ``seed``.
     """
-    from jaxdem import genesis
-
     if int(cells) != cells or cells < 1:
         raise ValueError(f"lattice_sample: cells = {cells} must be a positive integer")
     if not (radius > 0 and 0 <= radius_spread < 1 and jitter >= 0 and bond_gap >= 0):
@@ -381,6 +388,6 @@ def lattice_sample(cells: int = 2, seed: int = 0, radius: float = 1e-3, radius_s
     r = np.minimum(r, reach)
     bi, bj = genesis.bond_pairs(pos, r, bond_gap * radius)
     lo, hi = (pos - r[:, None]).min(0), (pos + r[:, None]).max(0)
-    return genesis.Sample(pos=pos, radius=r, box_lo=lo, box_hi=hi, bond_i=bi, bond_j=bj,
+    return Sample(pos=pos, radius=r, box_lo=lo, box_hi=hi, bond_i=bi, bond_j=bj,
                           bond_score=rng.standard_normal(bi.size), seed=int(seed),
                           report={"lattice": "fcc", "cells": int(cells), "particles": len(pos), "bonds": int(bi.size)})

@@ -23,8 +23,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from jaxdem import __version__
-from jaxdem.genesis import Sample
+from jaxdem import __version__, genesis
+from jaxdem.sample import Sample
 
 SAMPLE_FORMAT = "jaxdem-sample"
 
@@ -88,8 +88,6 @@ SAMPLE_CACHE = Path("results") / "samples"
 def cached_sample(n_particles: int, seed: int = 0, cache=SAMPLE_CACHE, verbose: bool = False) -> Sample:
     """The bonded cube of ``n_particles`` (seed ``seed``) from the cache folder, made by
     genesis and saved there on a miss: genesis is expensive, every test reuses it."""
-    from jaxdem import genesis
-
     path = Path(cache) / f"cube_N{n_particles}_seed{seed}.h5"
     if path.is_file():
         return load_sample(path)

@@ -13,6 +13,8 @@ joint it crosses:
   the joint law too, and is also how the genesis leaves out bonds across joints.
 * ``pair_normal(joint, normals)``: the (P, 3) joint normal per pair for
   ``smooth_joint.History.normal`` (zero rows where joint = -1).
+* ``Joints``: the planes, the insertion sides and the joint history a ``SimState`` carries;
+  ``jaxdem.scene.install_joints`` inserts them into a state (host side, once).
 
 A pair that crosses two joints (its particles lie near the intersection line of two
 planes, within a particle diameter) gets the FIRST of them in the order of
@@ -29,9 +31,30 @@ from collections.abc import Mapping, Sequence
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from criteria.joints import JointSet, joint_planes
+from jaxdem._pytree import pytree_dataclass, static_field
+from jaxdem.laws import smooth_joint
+
+
+@pytree_dataclass
+class Joints:
+    """Joint planes inserted into a sample (SPEC 6.3), J planes, P pair slots.
+
+    normals:  (J, 3)  unit normals of the planes (``jaxdem.joints.planes_for``)
+    sides:    (N, J) int8 side of each plane of every particle, recorded at insertion
+    history:  smooth_joint.History (P), keyed by the neighbour-list pair like ``contacts``
+    checking: static; True (joint sides checking, JSC): every step, every pair whose two
+              particles have opposite insertion sides gets the joint law (contacts that
+              form late included). False (PFC without JSC): only pairs in the list at
+              insertion keep the joint law; pairs that meet later get the rock contact
+              and interlock (the artefact JSC cures; kept to show it).
+    """
+
+    normals: jnp.ndarray
+    sides: jnp.ndarray
+    history: smooth_joint.History
+    checking: bool = static_field(default=True)
 
 
 def as_joint_sets(joint_sets) -> tuple[JointSet, ...]:
@@ -102,36 +125,3 @@ def pair_normal(joint: jax.Array, normals: jax.Array) -> jax.Array:
     if normals.shape[0] == 0:
         return jnp.zeros(joint.shape + (3,), normals.dtype)
     return jnp.where((joint >= 0)[:, None], normals[jnp.maximum(joint, 0)], 0.0)
-
-
-def install(state, planes: tuple[jax.Array, jax.Array], checking: bool = True):
-    """Insert joint planes into a ``SimState`` (host side, once, before loading).
-
-    Records each particle's side of each plane (SPEC 6.3: at insertion), removes the
-    parallel bonds that cross a plane (PFC's genesis leaves them out), and gives every
-    pair of the current neighbour list across a plane the joint law. ``checking``: joint
-    sides checking for the rest of the run (see ``jaxdem.step.Joints``).
-    Returns (state, number of bonds removed).
-    """
-    from jaxdem.laws import smooth_joint
-    from jaxdem.step import Joints
-
-    normals, points = planes
-    p = state.particles
-    dtype = p.pos.dtype
-    normals = jnp.asarray(normals, dtype)
-    s = sides(p.pos, (normals, jnp.asarray(points, dtype)))
-    b = state.bonds
-    keep = np.asarray(pair_joint(b.i, b.j, s)) < 0
-    removed = int((~keep).sum())
-    if removed:
-        from jaxdem.step import with_bonds
-
-        idx = jnp.asarray(np.flatnonzero(keep))
-        # The freed pairs join the neighbour list (it excludes bonded pairs only).
-        state = with_bonds(state, jax.tree_util.tree_map(lambda a: a[idx], b))
-    nl = state.nlist
-    normal = pair_normal(jnp.where(nl.valid, pair_joint(nl.i, nl.j, s), -1), normals)
-    joints = Joints(normals=normals, sides=s, history=smooth_joint.init_history(nl.i.shape[0], dtype, normal),
-                    checking=bool(checking))
-    return state.replace(joints=joints), removed

@@ -8,12 +8,14 @@ is not given by the paper; 2000 kg/m^3 is used (quasi-static results do not depe
 from __future__ import annotations
 
 import math
+import tomllib
 from dataclasses import dataclass, fields
+from pathlib import Path
 
 import jax.numpy as jnp
 
 from jaxdem.laws import linear_contact, parallel_bond, smooth_joint
-from jaxdem.step import Model
+from jaxdem.state import Model
 
 
 @dataclass(frozen=True)
@@ -116,9 +118,6 @@ def load_toml(path) -> MicroParams:
     Missing keys keep the paper's defaults; unknown sections or keys and bad values are
     errors that name the file and the key.
     """
-    import tomllib
-    from pathlib import Path
-
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())

@@ -21,7 +21,10 @@ import numpy as np
 from jaxdem import neighbours
 from jaxdem import walls as walls_mod
 from jaxdem._pytree import pytree_dataclass
-from jaxdem.step import Model, SimState, StepInfo, check_exclusion, step
+from jaxdem.scene import check_exclusion
+from jaxdem.state import Model, SimState, StepInfo
+from jaxdem.step import step
+from jaxdem.timestep import critical_timestep
 
 
 class InstabilityError(RuntimeError):
@@ -120,7 +123,9 @@ def simulate(state: SimState, model: Model, n_records: int, record_every: int) -
     return _sqrt_checkpointed_scan(interval, state, n_records)
 
 
-_simulate_jit = jax.jit(simulate, static_argnums=(2, 3))
+simulate_jit = jax.jit(simulate, static_argnums=(2, 3))
+"""``simulate`` compiled (``n_records`` and ``record_every`` static): one chunk of a run, as
+``run`` calls it between its host checks (no overflow or stability check of its own)."""
 
 
 @dataclass
@@ -192,8 +197,6 @@ def run(
                          f"{n_steps}, {record_every}, {chunk_records}")
     check_exclusion(state)
     if check_timestep:
-        from jaxdem.timestep import critical_timestep  # timestep imports step, as run does
-
         dt, dt_crit = float(model.dt), critical_timestep(state, model)
         if not dt <= dt_crit:
             raise ValueError(
@@ -208,7 +211,7 @@ def run(
     while done < n_records:
         k = min(chunk_records, n_records - done)
         start = state
-        new_state, rec = _simulate_jit(start, model, k, record_every)
+        new_state, rec = simulate_jit(start, model, k, record_every)
         if bool(new_state.nlist.overflow):
             # Size from the overflowed list's peaks, rebuild at the chunk's start.
             state = grow_neighbours(start, overflowed=new_state.nlist)

@@ -14,7 +14,7 @@ import numpy as np
 from jaxdem import geometry
 from jaxdem import walls as walls_mod
 from jaxdem.laws import linear_contact, parallel_bond, smooth_joint
-from jaxdem.step import Model, SimState
+from jaxdem.state import Model, SimState
 
 
 def particle_stiffness(state: SimState, model: Model) -> tuple[jnp.ndarray, jnp.ndarray]:

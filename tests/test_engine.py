@@ -26,8 +26,11 @@ from jaxdem.laws import linear_contact, parallel_bond
 from jaxdem.params import MicroParams
 from jaxdem.run import InstabilityError, run
 from jaxdem.state import cast, make_particles
-from jaxdem.step import Bonds, init_state, step
+from jaxdem.scene import init_state
+from jaxdem.state import Bonds
+from jaxdem.step import step
 from jaxdem.timestep import critical_timestep, density_scaling
+from oracles import brute_force_pairs
 
 R = 1e-3
 EPS64 = np.finfo(np.float64).eps
@@ -470,8 +473,8 @@ def gas_runs():
         nl, p = st.nlist, st.particles
         v = np.asarray(nl.valid)
         got = set(zip(np.asarray(nl.i)[v].tolist(), np.asarray(nl.j)[v].tolist()))
-        ref = neighbours.brute_force_pairs(nl.ref_pos, nl.ref_radius, float(nl.skin))
-        touching = neighbours.brute_force_pairs(p.pos, p.radius, 0.0)
+        ref = brute_force_pairs(nl.ref_pos, nl.ref_radius, float(nl.skin))
+        touching = brute_force_pairs(p.pos, p.radius, 0.0)
         checks.append(dict(exact=got == ref, covers=touching <= got, ref_pos=np.asarray(nl.ref_pos),
                            touching=len(touching), overflow=bool(nl.overflow)))
 
@@ -563,9 +566,9 @@ def test_genesis_sample_free_body_conserves_momentum_and_keeps_exact_list():
     got = set(zip(np.asarray(nl.i)[v].tolist(), np.asarray(nl.j)[v].tolist()))
     bonded = (np.asarray(out.bonds.i), np.asarray(out.bonds.j))
     # The list holds exactly the unbonded pairs within the cutoff (bonded pairs have their own slots).
-    assert got == neighbours.brute_force_pairs(nl.ref_pos, nl.ref_radius, float(nl.skin), exclude=bonded)
+    assert got == brute_force_pairs(nl.ref_pos, nl.ref_radius, float(nl.skin), exclude=bonded)
     assert got.isdisjoint(zip(*(b.tolist() for b in bonded)))
-    assert neighbours.brute_force_pairs(pp.pos, pp.radius, 0.0) <= got | set(zip(*(b.tolist() for b in bonded)))
+    assert brute_force_pairs(pp.pos, pp.radius, 0.0) <= got | set(zip(*(b.tolist() for b in bonded)))
 
 
 def test_energy_conserved_frictionless_contacts_flying_apart():
@@ -626,7 +629,7 @@ def test_removing_bonds_moves_their_contacts_into_the_list():
     """``with_bonds``: dropping half the bonds of a loaded, shearing cluster puts the freed
     pairs in the neighbour list with their contact shear, and the next step's forces equal
     those of the same bonds broken in place (contact in the bond slot) to round-off."""
-    from jaxdem.step import with_bonds
+    from jaxdem.scene import with_bonds
 
     s = cluster(gap=-1e-3, vel=0.05, seed=2)
     mdl = model(1e-7, friction=0.3)

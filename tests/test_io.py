@@ -10,11 +10,11 @@ import pytest
 import jaxdem  # noqa: F401
 from jaxdem import io
 from jaxdem import walls as walls_mod
-from jaxdem.genesis import Sample
 from jaxdem.laws import parallel_bond
 from jaxdem.run import History
-from jaxdem.state import make_particles
-from jaxdem.step import Bonds, init_state
+from jaxdem.sample import Sample
+from jaxdem.scene import init_state
+from jaxdem.state import Bonds, make_particles
 
 
 def _sample(n=20, seed=3):

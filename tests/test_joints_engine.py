@@ -4,7 +4,7 @@ and the lab tests, against closed forms and brute force.
 Law-level cases (two particles, the law's closed form, orientation, JSC functions) are in
 test_smooth_joint.py; here every case goes through ``jaxdem.step.step`` with real
 neighbour lists, rigid grips (``jaxdem.grips``) and joint insertion
-(``jaxdem.joints.install`` via ``genesis.to_state``).
+(``jaxdem.scene.install_joints`` via ``genesis.to_state``).
 
 Two systems:
 
@@ -36,7 +36,8 @@ from jaxdem.lab.protocols import run_test
 from jaxdem.params import MicroParams
 from jaxdem.run import grow_neighbours
 from jaxdem.state import make_particles
-from jaxdem.step import init_state, step
+from jaxdem.scene import init_state, install_joints
+from jaxdem.step import step
 from jaxdem.timestep import critical_timestep, particle_stiffness
 
 SAMPLE_PATH = "tests/data/cube_N300_seed0.h5"
@@ -89,7 +90,7 @@ def lattice_blocks(params: MicroParams, sigma_n: float, theta_deg: float, gap_to
     p = make_particles(pos, np.full(len(pos), R), params.density)
     lo, hi = np.full(3, -0.05), np.full(3, 0.05)
     state = no_walls(init_state(p, walls_mod.box_walls(lo, hi), skin=1.2 * R))
-    state, removed = joints.install(state, joints.planes_for([JointSet(0.0, 0.0, 0.01, 1)], lo, hi))
+    state, removed = install_joints(state, joints.planes_for([JointSet(0.0, 0.0, 0.01, 1)], lo, hi))
     assert removed == 0
     block = (np.asarray(state.joints.sides[:, 0]) > 0).astype(int)
     np.testing.assert_array_equal(block, np.repeat([0, 1], len(lower)))
@@ -401,7 +402,7 @@ def test_critical_timestep_uses_the_joint_stiffness():
     model = params.model(1.0)
     base = no_walls(init_state(p, walls_mod.box_walls(lo, hi)))
     rock_k = np.asarray(particle_stiffness(base, model)[0])
-    st, _ = joints.install(base, joints.planes_for([JointSet(0.0, 0.0, 0.01, 1)], lo, hi))
+    st, _ = install_joints(base, joints.planes_for([JointSet(0.0, 0.0, 0.01, 1)], lo, hi))
     kt, kr = (np.asarray(a) for a in particle_stiffness(st, model))
     f_n = sigma_for(c, k_n, b) * AREA
     np.testing.assert_allclose(kt, b * f_n, rtol=1e-9)

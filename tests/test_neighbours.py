@@ -6,6 +6,7 @@ import pytest
 
 import jaxdem  # noqa: F401  (enables float64)
 from jaxdem import neighbours as nb
+from oracles import brute_force_pairs
 
 R = 1e-3  # m, smallest radius; radii uniform in [R, 1.66 R]
 SKIN = 0.2 * R
@@ -55,7 +56,7 @@ def test_equals_brute_force(n, fraction, dense):
     else:
         pos, radius, side = packing(n, fraction, seed=n)
         nl = nb.allocate(pos, radius, SKIN, *box(side))
-    truth = nb.brute_force_pairs(pos, radius, SKIN)
+    truth = brute_force_pairs(pos, radius, SKIN)
     assert len(truth) > n // 20
     assert not bool(nl.overflow)
     assert pairs_of(nl) == truth
@@ -69,14 +70,14 @@ def test_rebuild_after_random_moves_and_outside_box(dense):
     moved = pos + rng.normal(0.0, 0.5 * R, pos.shape)
     nl = nb.build(nl, jnp.asarray(moved), jnp.asarray(radius))
     assert not bool(nl.overflow)
-    assert pairs_of(nl) == nb.brute_force_pairs(moved, radius, SKIN)
+    assert pairs_of(nl) == brute_force_pairs(moved, radius, SKIN)
     # A few particles leave the gridded box (also in pairs among themselves, all in
     # the same clamped edge cells) and the box shrinks by 3 %.
     out = moved * 0.97
     out[:6] = side * np.array([1.5, 0.5, 0.5]) + np.arange(6)[:, None] * 1.5 * R
     out[6:9] = side * np.array([-0.8, 1.7, -2.0]) + np.arange(3)[:, None] * 1.5 * R
     nl = nb.build(nl, jnp.asarray(out), jnp.asarray(radius))
-    truth = nb.brute_force_pairs(out, radius, SKIN)
+    truth = brute_force_pairs(out, radius, SKIN)
     assert {(0, 1), (1, 2), (6, 7)} <= truth
     assert not bool(nl.overflow)
     assert pairs_of(nl) == truth
@@ -86,7 +87,7 @@ def test_rebuild_after_random_moves_and_outside_box(dense):
 def test_drift_crowding_edge_cells_is_flagged_then_grown(dense):
     pos, radius, side, nl = dense
     drifted = pos + np.array([0.6 * side, 0.0, 0.0])  # 60 % of the sample beyond the grid
-    truth = nb.brute_force_pairs(drifted, radius, SKIN)
+    truth = brute_force_pairs(drifted, radius, SKIN)
     nl = nb.build(nl, jnp.asarray(drifted), jnp.asarray(radius))
     assert bool(nl.overflow)
     assert pairs_of(nl) <= truth
@@ -97,7 +98,7 @@ def test_drift_crowding_edge_cells_is_flagged_then_grown(dense):
 
 def test_pair_overflow_sets_flag_never_drops_silently_and_grow_recovers(dense):
     pos, radius, side, _ = dense
-    truth = nb.brute_force_pairs(pos, radius, SKIN)
+    truth = brute_force_pairs(pos, radius, SKIN)
     small = len(truth) // 3
     nl = nb.allocate(pos, radius, SKIN, *box(side), pair_capacity=small)
     assert nl.capacity == small
@@ -151,7 +152,7 @@ def test_contact_slots_pick_exactly_the_touching_slots_in_order_and_flag_overflo
 
 def test_candidate_overflow_sets_flag_and_grow_recovers(dense):
     pos, radius, side, _ = dense
-    truth = nb.brute_force_pairs(pos, radius, SKIN)
+    truth = brute_force_pairs(pos, radius, SKIN)
     nl = nb.allocate(pos, radius, SKIN, *box(side), candidate_capacity=4)
     assert bool(nl.overflow)
     assert int(nl.peak_candidates) > 4
@@ -165,7 +166,7 @@ def test_radii_grown_past_the_cell_size_are_flagged_and_regridded():
     pos, radius, side = packing(600, 0.3, seed=6)
     nl = nb.allocate(pos, radius, SKIN, *box(side))
     bigger = radius * 1.4
-    truth = nb.brute_force_pairs(pos, bigger, SKIN)
+    truth = brute_force_pairs(pos, bigger, SKIN)
     nl = nb.build(nl, jnp.asarray(pos), jnp.asarray(bigger))
     assert bool(nl.overflow)
     assert pairs_of(nl) <= truth
@@ -225,7 +226,7 @@ def test_update_rebuilds_only_past_half_the_skin(dense):
     step[17] = [0.0, 0.0, -0.55 * SKIN]
     new, h = nb.update(nl, jnp.asarray(pos + step), r, hist)
     np.testing.assert_array_equal(np.asarray(new.ref_pos), pos + step)
-    assert pairs_of(new) == nb.brute_force_pairs(pos + step, radius, SKIN)
+    assert pairs_of(new) == brute_force_pairs(pos + step, radius, SKIN)
     np.testing.assert_array_equal(np.asarray(h["shear"]), np.asarray(nb.remap_history(nl, new, hist)["shear"]))
 
 
@@ -249,10 +250,10 @@ def test_update_inside_jitted_scan_tracks_brute_force(dense):
     assert int(rebuilt) >= 2 and not bool(nl.overflow)
     # Every pair in contact at the end is in the list (the skin guarantee) ...
     p = np.asarray(p)
-    touching = nb.brute_force_pairs(p, radius, 0.0)
+    touching = brute_force_pairs(p, radius, 0.0)
     assert touching <= pairs_of(nl)
     # ... and the list is exactly the brute-force list of its last build.
-    assert pairs_of(nl) == nb.brute_force_pairs(np.asarray(nl.ref_pos), radius, SKIN)
+    assert pairs_of(nl) == brute_force_pairs(np.asarray(nl.ref_pos), radius, SKIN)
 
 
 def test_float32():
@@ -260,7 +261,7 @@ def test_float32():
     nl = nb.allocate(pos, radius, SKIN, *box(side))
     assert nl.ref_pos.dtype == jnp.float32 and nl.cell_size.dtype == jnp.float32
     assert not bool(nl.overflow)
-    truth = nb.brute_force_pairs(pos, radius, SKIN)
+    truth = brute_force_pairs(pos, radius, SKIN)
     # Only pairs within float32 rounding of the cutoff may differ.
     p, r = pos.astype(np.float64), radius.astype(np.float64)
     for a, b in pairs_of(nl) ^ truth:
@@ -278,7 +279,7 @@ def test_degenerate_layouts():
     radius = rng.uniform(R, 1.66 * R, 300)
     nl = nb.allocate(flat, radius, SKIN, np.zeros(3), np.array([30 * R, 30 * R, 0.0]))
     assert nl.grid_dims[2] == 1
-    assert pairs_of(nl) == nb.brute_force_pairs(flat, radius, SKIN)
+    assert pairs_of(nl) == brute_force_pairs(flat, radius, SKIN)
 
 
 @pytest.mark.parametrize(
@@ -336,20 +337,20 @@ def test_excluded_pairs_never_listed_through_builds_and_rebuilds():
     """Exclude a random half of the true pairs: the list is brute force minus them, at
     allocation and after a rebuild at moved positions (new pairs appear, excluded ones stay out)."""
     pos, radius, side = packing(600, 0.62, seed=7)
-    truth = sorted(nb.brute_force_pairs(pos, radius, SKIN))
+    truth = sorted(brute_force_pairs(pos, radius, SKIN))
     rng = np.random.default_rng(0)
     pick = rng.random(len(truth)) < 0.5
     ex = np.array([p for p, k in zip(truth, pick) if k]).T
     nl = nb.allocate(pos, radius, SKIN, *box(side), capacity_factor=2.0, exclude=(ex[0], ex[1]))
     assert not bool(nl.overflow)
-    want = nb.brute_force_pairs(pos, radius, SKIN, exclude=ex)
+    want = brute_force_pairs(pos, radius, SKIN, exclude=ex)
     assert len(want) == len(truth) - ex.shape[1]
     assert pairs_of(nl) == want and int(nl.n_pairs) == len(want)
     check_layout(nl)
     moved = pos + rng.normal(0, 0.3 * R, pos.shape)
     new = nb.build(nl, jnp.asarray(moved), jnp.asarray(radius))
     assert not bool(new.overflow)
-    assert pairs_of(new) == nb.brute_force_pairs(moved, radius, SKIN, exclude=ex)
+    assert pairs_of(new) == brute_force_pairs(moved, radius, SKIN, exclude=ex)
     assert pairs_of(new) != pairs_of(nl)  # the move changed the list
     grown = nb.grow(new, moved, radius)
     assert pairs_of(grown) == pairs_of(new) and grown.exclude.shape == nl.exclude.shape

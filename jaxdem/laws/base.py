@@ -73,7 +73,7 @@ def rotate_shear(vec: jnp.ndarray, normal: jnp.ndarray, twist: jnp.ndarray | Non
     being blown up. In float32 the vector is scaled by its largest component before
     squaring, so small forces (1e-20 N) do not underflow; float64 squares it directly
     (|proj|^2 = |v|^2 - (v.n)^2, n a unit vector), exact for |v| above ~1e-150, which
-    halves the work of this hot function.
+    saves work in this hot function.
     """
     vn = jnp.sum(vec * normal, axis=-1, keepdims=True)
     proj = vec - vn * normal
