@@ -65,7 +65,7 @@ class Bonds:
     i, j:    (B,) int32 particle indices
     history: parallel_bond.History (B)
     contact: linear_contact.History (B), the contact's shear history (None: zero, filled
-             in by ``init_state``)
+             in by ``scene.init_state``)
     """
 
     i: jnp.ndarray

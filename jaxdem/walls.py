@@ -83,7 +83,7 @@ PAD = np.iinfo(np.int32).max  # padding of ``Walls.near`` (sorts after every pai
 def box_walls(lo, hi, dtype=jnp.float64, gain: float = 0.5, max_speed: float = 1.0, capacity: int = 64,
               integral_gain: float = 0.02) -> Walls:
     """Six fixed, active walls on the box [lo, hi] (each (3,) m), with room for ``capacity``
-    candidate sphere-wall pairs before the overflow flag grows it (``init_state`` fits it)."""
+    candidate sphere-wall pairs before the overflow flag grows it (``scene.init_state`` fits it)."""
     lo = np.asarray(lo, float)
     hi = np.asarray(hi, float)
     if lo.shape != (3,) or hi.shape != (3,) or not np.all(hi > lo):
