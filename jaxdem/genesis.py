@@ -5,7 +5,8 @@
 2. Radius expansion in increments inside fixed frictionless walls up to a packing of
    porosity ``porosity_target`` (overlapping: jammed uniformly in space); relax after
    each increment, velocities zeroed.
-3. Servo all six walls to a small isotropic stress (1 % of the UCS by default) and
+3. Servo all six walls to a small isotropic stress (by default 0.056 MPa, 1 % of the
+   paper's model UCS of 5.64 MPa, not of this sample's) and
    remove floaters (fewer than 3 contacts) by enlarging them slightly, relaxing again.
 4. Parallel bonds on every pair with a gap below ``bond_gap`` (m); bond strengths are
    stored as standard-normal scores so one sample serves any strength mean and spread.

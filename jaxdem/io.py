@@ -10,9 +10,9 @@ HDF5 layout of a sample file (``save_sample``; attribute ``format = "jaxdem-samp
     attrs: format, version, seed, report (JSON text)
 
 A state (``save_state``) is written as nested groups mirroring the SimState pytree
-(``/state/particles/pos`` ...), a history (``save_history``) as one dataset per Record
-field under ``/history`` (leading axis = records). ``append_history`` grows the datasets
-in place so an interrupted run leaves a valid partial file.
+(``/state/particles/pos`` ...), a history (``append_history``) as one dataset per Record
+field under ``/history`` (leading axis = records), grown in place at each call so an
+interrupted run leaves a valid partial file; ``load_history`` reads it back.
 """
 from __future__ import annotations
 

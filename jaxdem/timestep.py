@@ -1,8 +1,8 @@
 """Critical timestep (SPEC 6.4) and density scaling.
 
 Per particle, dt_i = min(sqrt(m_i / k_i), sqrt(I_i / kr_i)) with k_i the summed
-translational stiffness of its touching contacts, bonds and walls, and kr_i the summed
-rotational stiffness (PFC's estimate). The critical timestep is the minimum over
+translational stiffness of its touching contacts, joint contacts, bonds and walls, and
+kr_i the summed rotational stiffness (PFC's estimate). The critical timestep is the minimum over
 particles; runs use ``safety * dt_crit``.
 """
 from __future__ import annotations
