@@ -7,7 +7,8 @@ Scenes (the test suite's cached samples, tests/data): the uniaxial-platen engine
 (800 steps, final positions), a jointed state (600 steps, positions), and the lab tests
 uniaxial, Brazilian, triaxial, polyaxial, biaxial, jointed triaxial, direct shear and joint
 normal (their summaries). ``--compare`` prints the largest position difference (m) and
-every summary number that differs by more than 1e-9 relative; exit 1 if any does.
+every summary number that differs by more than 1e-9 relative (timings, ``wall_s``, left
+out); exit 1 if any does.
 """
 from __future__ import annotations
 
@@ -22,6 +23,10 @@ import jaxdem  # noqa: F401  (float64)
 from criteria.joints import parse_system
 from jaxdem import genesis
 from jaxdem.io import load_sample
+from jaxdem.lab.direct_shear import direct_shear
+from jaxdem.lab.joint_normal import joint_normal
+from jaxdem.lab.registry import run_test
+from jaxdem.lab.samples import cylinder_sample
 from jaxdem.params import MicroParams
 from jaxdem.run import run
 from jaxdem.timestep import critical_timestep
@@ -49,9 +54,6 @@ def _engine_scenes(sample, out: dict) -> None:
 
 
 def _lab(sample, box, summaries: dict) -> None:
-    from jaxdem.lab import joint_tests as jt
-    from jaxdem.lab.protocols import run_test
-
     kw = dict(strain_rate=1.0, drop_to=0.9)
     summaries["uniaxial"] = run_test("uniaxial", sample, **kw).summary
     summaries["brazilian"] = run_test("brazilian", sample, strain_rate=1.0).summary
@@ -60,11 +62,11 @@ def _lab(sample, box, summaries: dict) -> None:
     summaries["biaxial"] = run_test("biaxial", sample, sigma3_MPa=0.5, **kw).summary
     summaries["jointed_triaxial"] = run_test("triaxial", sample, sigma3_MPa=0.5,
                                              joint_sets=parse_system("030/45", 0.02, 2), **kw).summary
-    cyl = jt.cylinder_sample(box, 0.05)
-    summaries["direct_shear"] = jt.direct_shear(cyl, MicroParams(), 0.2, shear_displacement_m=1e-3,
-                                                record_every=80).summary
-    summaries["joint_normal"] = jt.joint_normal(cyl, MicroParams(), max_stress_MPa=0.6, strain_rate=1.0,
-                                                record_every=50).summary
+    cyl = cylinder_sample(box, 0.05)
+    summaries["direct_shear"] = direct_shear(cyl, MicroParams(), 0.2, shear_displacement_m=1e-3,
+                                             record_every=80).summary
+    summaries["joint_normal"] = joint_normal(cyl, MicroParams(), max_stress_MPa=0.6, strain_rate=1.0,
+                                             record_every=50).summary
 
 
 def _numbers(d, prefix=""):
@@ -101,8 +103,9 @@ def main(argv=None) -> int:
         d = float(np.max(np.abs(ref[k] - arrays[k])))
         print(f"{k}: max |dx| = {d:.3e} m")
         bad += d > 1e-12
-    old = dict(_numbers(json.loads(str(ref["summaries"]))))
-    new = dict(_numbers(summaries))
+    timing = lambda k: k.rsplit(".", 1)[-1] == "wall_s"  # noqa: E731
+    old = {k: v for k, v in _numbers(json.loads(str(ref["summaries"]))) if not timing(k)}
+    new = {k: v for k, v in _numbers(summaries) if not timing(k)}
     for k in sorted(set(old) | set(new)):
         o, n = old.get(k), new.get(k)
         if o is None or n is None:

@@ -8,7 +8,10 @@ import pytest
 
 import jaxdem  # noqa: F401  (float64)
 from jaxdem.io import load_sample
-from jaxdem.lab.protocols import BRAZILIAN_CONFIRM_STRAIN, brazilian_tensile, disc_sample, jaw_members, run_test
+from jaxdem.lab.brazilian import BRAZILIAN_CONFIRM_STRAIN, jaw_members
+from jaxdem.lab.measure import brazilian_tensile
+from jaxdem.lab.registry import run_test
+from jaxdem.lab.samples import disc_sample
 from jaxdem.lab.stages import PostPeak, post_peak_update
 
 DATA = Path(__file__).parent / "data" / "cube_N300_seed0.h5"

@@ -24,7 +24,12 @@ import pytest
 import jaxdem  # noqa: F401  (float64)
 from jaxdem import cli
 from jaxdem.io import load_sample
-from jaxdem.lab import joint_tests as jt
+from jaxdem.lab import direct_shear as ds
+from jaxdem.lab import measure
+from jaxdem.lab.compression import cli_joint_sets, intact_peak
+from jaxdem.lab.direct_shear import direct_shear
+from jaxdem.lab.joint_normal import closure_curve, joint_normal
+from jaxdem.lab.samples import cylinder_sample
 from jaxdem.params import MicroParams
 
 BOX = Path(__file__).parent / "data" / "box_50x50x50mm_dmin5.5mm_seed0.h5"
@@ -32,21 +37,21 @@ BOX = Path(__file__).parent / "data" / "box_50x50x50mm_dmin5.5mm_seed0.h5"
 
 @pytest.fixture(scope="module")
 def cylinder():
-    return jt.cylinder_sample(load_sample(BOX), 0.05)
+    return cylinder_sample(load_sample(BOX), 0.05)
 
 
 # --- fits on exact synthetic data -------------------------------------------------------
 
 def test_friction_fit_recovers_phi_and_cohesion():
     s = np.array([0.5, 1.0, 2.0, 3.0])
-    fit = jt.fit_friction(s, 0.3 + np.tan(np.radians(31.0)) * s)
+    fit = measure.fit_friction(s, 0.3 + np.tan(np.radians(31.0)) * s)
     assert fit["friction_deg"] == pytest.approx(31.0, abs=1e-9)
     assert fit["cohesion_MPa"] == pytest.approx(0.3, abs=1e-12) and fit["r2"] == pytest.approx(1.0)
-    one = jt.fit_friction([2.0], [1.0])  # one normal stress: the secant angle, said so
+    one = measure.fit_friction([2.0], [1.0])  # one normal stress: the secant angle, said so
     assert one["friction_deg"] == pytest.approx(math.degrees(math.atan(0.5)), abs=1e-12)
     assert "secant" in one["friction_method"]
     with pytest.raises(ValueError, match="normal stresses must be finite and > 0"):
-        jt.fit_friction([-1.0, 1.0], [0.5, 0.5])
+        measure.fit_friction([-1.0, 1.0], [0.5, 0.5])
 
 
 def test_B_fit_and_closure_curve_from_the_exact_law():
@@ -57,12 +62,12 @@ def test_B_fit_and_closure_curve_from_the_exact_law():
     c = (1 + np.log(sig / s_star)) / B
     intact = {"axial_stress_Pa": sig, "axial_displacement_m": sig / k_rock}
     jointed = {"axial_stress_Pa": sig, "axial_displacement_m": sig / k_rock + c}
-    grid, closure = jt.closure_curve(intact, jointed)
+    grid, closure = closure_curve(intact, jointed)
     exact = (1 + np.log(grid / s_star)) / B
     # Linear interpolation of the log curve: error h^2 |c''| / 8 < 3e-10 m above 0.1 MPa.
     use = grid > 0.1e6
     assert np.allclose(closure[use], exact[use], rtol=0, atol=1e-9)
-    fit = jt.fit_B(grid, closure, 0.3e6, 3e6)
+    fit = measure.fit_B(grid, closure, 0.3e6, 3e6)
     assert fit["B_per_mm"] == pytest.approx(31.0, rel=1e-4) and fit["r2"] > 0.99999
 
 
@@ -73,9 +78,9 @@ def sheared(cylinder, tmp_path_factory):
     out = tmp_path_factory.mktemp("ds")
     # A row every 80 steps (~50 rows over 1 mm): the host work per row, not the steps,
     # dominates runs this small.
-    r0 = jt.direct_shear(cylinder, MicroParams(), 0.2, shear_displacement_m=1.0e-3, record_every=80, out=out)
+    r0 = direct_shear(cylinder, MicroParams(), 0.2, shear_displacement_m=1.0e-3, record_every=80, out=out)
     p10 = dataclasses.replace(MicroParams(), joint_dilation_deg=10.0)
-    r10 = jt.direct_shear(cylinder, p10, 0.2, shear_displacement_m=1.0e-3, record_every=80)
+    r10 = direct_shear(cylinder, p10, 0.2, shear_displacement_m=1.0e-3, record_every=80)
     return r0, r10
 
 
@@ -109,7 +114,7 @@ def test_dilation_angle_lifts_the_upper_block_by_tan_psi(sheared):
 def test_interrupted_direct_shear_leaves_a_valid_partial_file(cylinder, sheared, tmp_path):
     # record_every = 80 as in ``sheared`` (the compiled step is reused); one row, then stop.
     with pytest.raises(RuntimeError, match="normal load did not settle in 80 steps"):
-        jt.direct_shear(cylinder, MicroParams(), 0.2, shear_displacement_m=1e-3, record_every=80,
+        direct_shear(cylinder, MicroParams(), 0.2, shear_displacement_m=1e-3, record_every=80,
                         normal_max_steps=80, out=tmp_path)
     (path,) = tmp_path.glob("direct-shear_*.h5")
     with h5py.File(path) as f:
@@ -122,7 +127,7 @@ def test_joint_normal_gives_log_linear_closure(cylinder):
     # 50 mm high cylinder, to 0.6 MPa at 1/s (quick; the 100 mm one to 1.2 MPa at 0.2/s
     # gives 32.5 /mm, docs/joints.md). Every joint contact follows sigma* exp(B c - 1), so
     # the cylinder's ln(sigma)-closure slope is the contact law's B = 31 /mm (measured 30.8).
-    r = jt.joint_normal(cylinder, MicroParams(), max_stress_MPa=0.6, strain_rate=1.0, record_every=50)
+    r = joint_normal(cylinder, MicroParams(), max_stress_MPa=0.6, strain_rate=1.0, record_every=50)
     s = r.summary
     assert s["B_per_mm"] == pytest.approx(31.0, rel=0.2) and s["r2"] > 0.999
     assert s["closure_at_top_mm"] > 0 and s["intact_ended_by"] == s["jointed_ended_by"] == "max_stress"
@@ -137,7 +142,7 @@ def test_joint_normal_gives_log_linear_closure(cylinder):
     (["test", "triaxial", "--s3", "1", "--joints", "030/15", "--spacing", "0"], "--spacing must be a finite number > 0"),
     (["test", "triaxial", "--s3", "1", "--joints", "030-15"], "not of the form 'dip direction/dip'"),
     (["test", "polyaxial", "--s3", "1", "--joints", "030/15,"], "not of the form 'ddd/dd"),
-    (["test", "joint-normal", "--normal", "1"], "are for direct-shear, not joint-normal"),
+    (["test", "joint-normal", "--normal", "1"], "takes no --normal (--normal works with direct-shear)"),
     (["test", "brazilian", "--joints", "030/15"], "--joints works with"),
     (["test", "triaxial", "--s3", "1", "--no-jsc"], "--no-jsc needs joints"),
 ])
@@ -154,11 +159,11 @@ def test_cli_bad_input_exits_2_with_one_line(args, needle, tmp_path, capsys):
 def test_cli_joints_parse_with_commas_and_plus():
     class A:
         joints, spacing, count = "030/15,075/45", 42.0, 3
-    sets = cli._joint_sets(A)
+    sets = cli_joint_sets(A)
     assert [(s.dip_direction_deg, s.dip_deg, s.spacing_m, s.count) for s in sets] == [
         (30.0, 15.0, 0.042, 3), (75.0, 45.0, 0.042, 3)]
     A.joints = "030/15+075/45"
-    assert cli._joint_sets(A) == sets
+    assert cli_joint_sets(A) == sets
 
 
 def test_cli_direct_shear_json(tmp_path, monkeypatch, capsys, sheared):
@@ -167,7 +172,7 @@ def test_cli_direct_shear_json(tmp_path, monkeypatch, capsys, sheared):
     cache.mkdir(parents=True)
     shutil.copy(BOX, cache / BOX.name)
     # Rows every 80 steps as in ``sheared``: the compiled step is reused (record_every is static).
-    monkeypatch.setattr(jt, "direct_shear", functools.partial(jt.direct_shear, record_every=80))
+    monkeypatch.setattr(ds, "direct_shear", functools.partial(direct_shear, record_every=80))
     rc = cli.main(["test", "direct-shear", "--normal", "0.2", "--displacement", "0.3", "--json", "--out", "o"])
     out, err = capsys.readouterr()
     assert rc == 0 and err == ""  # --json: no progress bar
@@ -181,15 +186,15 @@ def test_cli_direct_shear_json(tmp_path, monkeypatch, capsys, sheared):
 
 def test_cli_intact_peak_reads_only_complete_files(tmp_path):
     f = tmp_path / "triaxial_s3-1_s2-1_N300_seed0.h5"
-    assert cli._intact_peak(tmp_path, "triaxial", 1.0, 1.0, 300, 0) is None  # no file
+    assert intact_peak(tmp_path, "triaxial", 1.0, 1.0, 300, 0) is None  # no file
     with h5py.File(f, "w") as h:
         h.attrs["complete"] = False
         h.attrs["summary"] = json.dumps({"peak_MPa": 7.5})
-    assert cli._intact_peak(tmp_path, "triaxial", 1.0, 1.0, 300, 0) is None  # interrupted run
+    assert intact_peak(tmp_path, "triaxial", 1.0, 1.0, 300, 0) is None  # interrupted run
     with h5py.File(f, "a") as h:
         h.attrs["complete"] = True
-    assert cli._intact_peak(tmp_path, "triaxial", 1.0, 1.0, 300, 0) == 7.5
-    assert cli._intact_peak(tmp_path, "triaxial", 2.0, 2.0, 300, 0) is None  # other stresses
+    assert intact_peak(tmp_path, "triaxial", 1.0, 1.0, 300, 0) == 7.5
+    assert intact_peak(tmp_path, "triaxial", 2.0, 2.0, 300, 0) is None  # other stresses
 
 
 def test_box_radii_fill_the_box_volume_and_bad_sizes_are_refused():

@@ -13,9 +13,11 @@ import pytest
 
 import jaxdem  # noqa: F401  (float64)
 from jaxdem.io import load_sample
-from jaxdem.lab import measure
-from jaxdem.lab.protocols import disc_sample, run_test, stages_for
-from jaxdem.lab.stages import Equilibrium, PostPeak, WallMode
+from jaxdem.lab import brazilian, measure, plots
+from jaxdem.lab.compression import stages_for
+from jaxdem.lab.registry import run_test
+from jaxdem.lab.samples import disc_sample
+from jaxdem.lab.stages import Equilibrium, PostPeak, StageResult, WallMode
 from jaxdem.params import MicroParams, dump_toml, load_toml
 
 DATA = Path(__file__).parent / "data" / "cube_N300_seed0.h5"
@@ -125,15 +127,12 @@ def test_brazilian_disc_and_formula(sample):
 
 
 def test_brazilian_summary_uses_2P_over_pi_D_t(sample):
-    from jaxdem.lab.protocols import _summary
-    from jaxdem.lab.stages import StageResult
-
     force = np.zeros((5, 3))
     force[:, 2] = [0.0, 1e4, 3e4, 2e4, 1e4]  # N on the platens
     rows = {"force_N": force, "wall_strain": np.zeros((5, 3)), "broken_tensile": np.arange(5),
             "broken_shear": np.zeros(5, int), "stress_Pa": np.zeros((5, 3))}
     d, t = 0.05, 0.025
-    s = _summary("brazilian", StageResult("axial", rows, 5, "criterion"), 0.0, 0.0, sample, disc=(d, t))
+    s = brazilian.summary(StageResult("axial", rows, 5, "criterion"), d, t, None, None)
     assert s["peak_MPa"] == pytest.approx(2 * 3e4 / (np.pi * d * t) / 1e6, rel=1e-12)
     assert s["peak_force_N"] == 3e4
 
@@ -249,9 +248,7 @@ def test_cli_bad_input_exits_2_with_one_line(args, needle, tmp_path):
 
 
 def test_plots_write_png_files(polyaxial, tmp_path):
-    from jaxdem.lab import plots
-
-    p = plots.stress_strain(polyaxial, tmp_path / "curves.png")
+    p = plots.plot(polyaxial, tmp_path / "curves.png")
     props = {"triaxial_sigma3_MPa": [0.0, 1.0, 2.0], "triaxial_peak_MPa": [5.0, 7.2, 9.4], "C0_MPa": 5.0,
              "q": 2.2, "cohesion_MPa": 1.7, "friction_deg": 22.0}
     m = plots.mohr_coulomb(props, tmp_path / "mc.png")

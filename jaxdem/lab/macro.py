@@ -10,7 +10,8 @@ import jax.numpy as jnp
 
 from jaxdem.genesis import Sample
 from jaxdem.lab import measure
-from jaxdem.lab.protocols import LabResult, run_test
+from jaxdem.lab.registry import run_test
+from jaxdem.lab.results import LabResult
 from jaxdem.params import MicroParams
 
 CONFINEMENT_FRACTIONS = (0.2, 0.4, 0.6)

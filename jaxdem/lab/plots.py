@@ -1,4 +1,6 @@
-"""Plots of lab tests (matplotlib, Agg): stress-strain curves, cracks, Mohr-Coulomb fit."""
+"""Plots of lab tests (matplotlib, Agg; PNG): stress-strain curves and cracks, the
+Brazilian load curve, the Mohr-Coulomb fit, direct shear and joint closure curves.
+``plot(result, path)`` draws a result's own figure."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -9,7 +11,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from jaxdem.lab.protocols import LabResult  # noqa: E402
+from jaxdem.lab import measure  # noqa: E402
+from jaxdem.lab.results import JointTestResult, LabResult  # noqa: E402
 
 
 def save_figure(fig, path) -> Path:
@@ -22,11 +25,18 @@ def save_figure(fig, path) -> Path:
     return path
 
 
-def stress_strain(result: LabResult, path) -> Path:
+def _cracks(ax, x, rows, xlabel: str) -> None:
+    """Broken bonds by mode against ``x`` on ``ax``."""
+    ax.plot(x, rows["broken_tensile"], label="tensile")
+    ax.plot(x, rows["broken_shear"], label="shear")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("broken bonds")
+    ax.legend()
+
+
+def compression(result: LabResult, path) -> Path:
     """Axial stress against axial, lateral and volumetric strain; cracks against axial strain."""
     r = result.stages[-1].rows
-    if result.test == "brazilian":
-        return _brazilian(result, path)
     axes = [1, 2] if result.test == "biaxial" else [2]
     ax_strain = r["wall_strain"][:, axes].mean(1) * 100
     s1 = r["stress_Pa"][:, axes].mean(1) / 1e6
@@ -45,28 +55,49 @@ def stress_strain(result: LabResult, path) -> Path:
     return save_figure(fig, path)
 
 
-def _cracks(ax, x, rows, xlabel: str) -> None:
-    """Broken bonds by mode against ``x`` on ``ax``."""
-    ax.plot(x, rows["broken_tensile"], label="tensile")
-    ax.plot(x, rows["broken_shear"], label="shear")
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel("broken bonds")
-    ax.legend()
-
-
-def _brazilian(result: LabResult, path) -> Path:
+def brazilian(result: LabResult, path) -> Path:
     """Load as 2 P / (pi D t) against platen closure / D, and cracks against closure."""
     r, s = result.stages[-1].rows, result.summary
     jaws = "jaw_force_N" in r
     force = r["jaw_force_N"] if jaws else r["force_N"][:, 2]
     closure = (r["jaw_strain"] if jaws else r["wall_strain"][:, 2]) * 100
-    isrm = 2 * force / (np.pi * s["disc_D_m"] * s["disc_t_m"]) / 1e6
+    isrm = measure.brazilian_tensile(force, s["disc_D_m"], s["disc_t_m"]) / 1e6
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
     a.plot(closure, isrm)
     a.set_xlabel("platen closure / D, %")
     a.set_ylabel("2 P / (pi D t), MPa")
     a.set_title(f"brazilian ({s.get('loading', '')}): sigma_t {s['peak_MPa']:.2f} MPa")
     _cracks(b, closure, r, "platen closure / D, %")
+    return save_figure(fig, path)
+
+
+def direct_shear(result: JointTestResult, path) -> Path:
+    """Shear stress and normal displacement against shear displacement."""
+    r = result.rows["shear"]
+    s = result.summary
+    fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.6))
+    u = 1e3 * r["shear_displacement_m"]
+    a.plot(u, r["shear_stress_Pa"] / 1e6)
+    a.axhline(s["joint_friction"] * s["normal_MPa"], ls=":", c="k", lw=0.8, label=r"$\mu_J \sigma_n$")
+    a.set(xlabel="shear displacement (mm)", ylabel="shear stress (MPa)",
+          title=f"direct shear, $\\sigma_n$ = {s['normal_MPa']:g} MPa")
+    a.legend()
+    b.plot(u, 1e3 * r["normal_displacement_m"])
+    b.set(xlabel="shear displacement (mm)", ylabel="normal displacement (mm, + dilation)")
+    return save_figure(fig, path)
+
+
+def joint_normal(result: JointTestResult, path) -> Path:
+    """Axial stress against joint closure, linear and log stress."""
+    c = result.rows["closure"]
+    s = result.summary
+    fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.6))
+    x = 1e3 * c["closure_m"]
+    a.plot(x, c["axial_stress_Pa"] / 1e6)
+    a.set(xlabel="joint closure (mm)", ylabel="normal stress (MPa)", title="joint normal stiffness test")
+    b.semilogy(x, c["axial_stress_Pa"] / 1e6)
+    b.set(xlabel="joint closure (mm)", ylabel="normal stress (MPa, log)",
+          title=f"B = {s['B_per_mm']:.3g} /mm (R$^2$ {s['r2']:.3f})")
     return save_figure(fig, path)
 
 
@@ -83,3 +114,14 @@ def mohr_coulomb(props: dict, path) -> Path:
     a.set_ylabel("sigma_1 at peak, MPa")
     a.legend()
     return save_figure(fig, path)
+
+
+PLOTS = {"brazilian": brazilian, "direct-shear": direct_shear, "joint-normal": joint_normal}
+
+
+def plot(result, path) -> Path:
+    """The figure of a result's test (compression tests: ``compression``)."""
+    return PLOTS.get(result.test, compression)(result, path)
+
+
+stress_strain = plot  # the stress-strain figure of a compression or Brazilian result

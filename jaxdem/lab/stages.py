@@ -1,13 +1,19 @@
-"""Loading stages: a lab test is a short list of these, run one after the other.
+"""Loading stages and the one stage runner: a lab test is a short script of stages.
 
 A stage sets each axis's pair of walls to one mode — FREE (inactive: a free face),
-SERVO (held at a target stress, SPEC 6.4) or VELOCITY (closing at a strain rate) — and
-runs the engine in chunks until its end criterion holds: ``Equilibrium`` (servo stresses
-within a tolerance of their targets and a small unbalanced-force ratio) or ``PostPeak``
-(the loaded stress has fallen to a fraction of its peak, or a strain limit is reached).
-Between chunks the host records a row of the test history (stresses, strains from walls
-and from particle displacements, broken bonds), appends it to the result file and
-updates the progress line.
+SERVO (held at a target stress, SPEC 6.4) or VELOCITY (closing at a strain rate) — or
+leaves the walls as they are (``modes=None``: grips carry the load), and runs the engine
+in chunks until its end criterion holds. Between chunks the host records a row of the
+test history with the stage's probe (``WallRows``: stresses, strains from walls and from
+particle displacements, broken bonds; a test may bring its own, e.g. grip forces), hands
+it to the result file and updates the progress line.
+
+End criteria (each written once, all used through ``end_update``):
+``Equilibrium`` (servo stresses within a tolerance of their targets and a small
+unbalanced-force ratio), ``PostPeak`` (the loaded stress has fallen to a fraction of its
+peak once bonds have broken, or a strain limit is reached; ``post_peak_update``),
+``Hold`` (a row value within a tolerance of a target for some rows), ``Reach`` (a row
+value reaches a target) and ``AnyOf`` (the first of several that holds).
 """
 from __future__ import annotations
 
@@ -15,6 +21,7 @@ import enum
 import sys
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import jax.numpy as jnp
 import numpy as np
@@ -45,51 +52,70 @@ class Equilibrium:
 
 @dataclass(frozen=True)
 class PostPeak:
-    """Stop once the stress on ``axes`` (mean) has dropped below ``drop_to`` x its peak
-    after the peak, or the axial strain exceeds ``strain_limit``. A peak counts only once
-    bonds have broken since loading began (a bonded rock fails by cracking; this ignores
-    seating transients of the first contacts)."""
+    """Stop once the load (the probe's: by default the stress on ``axes``, mean) has
+    dropped below ``drop_to`` x its peak after the peak (reason ``"failure"``), or the
+    strain exceeds ``strain_limit`` (reason ``"strain_limit"``). A peak counts only once
+    bonds have broken since the stage began (a bonded rock fails by cracking; this
+    ignores seating transients of the first contacts) and above ``min_peak_Pa``."""
 
     axes: tuple[int, ...] = (2,)
     drop_to: float = 0.8
     strain_limit: float = 0.03
     min_peak_Pa: float = 1e3
-    # The drop must last this much further axial strain (the load staying below
-    # drop_to x peak throughout): a local crushing drop that the load recovers from
-    # does not end the test. 0: stop at the first row below (cube tests).
+    # The drop must last this much further strain (the load staying below drop_to x peak
+    # throughout): a local crushing drop that the load recovers from does not end the
+    # test. 0: stop at the first row below (cube tests).
     confirm_strain: float = 0.0
 
 
 @dataclass(frozen=True)
-class Jaws:
-    """The load of a stage taken from two rigid grips (``state.grips``; 0: bottom, 1:
-    top) closing along z instead of from the walls: force P = mean of their z reactions
-    (N), strain = their closure / ``length_m``, stress = ``stress_per_N`` x P (Pa per N;
-    2 / (pi D t) for a Brazilian disc). Rows then add ``jaw_force_N`` and ``jaw_strain``
-    and carry these in the z components of ``force_N``, ``stress_Pa`` and ``wall_strain``."""
+class Hold:
+    """``row[key]`` within ``rel_tol`` x |target| of ``target`` for ``rows`` consecutive rows."""
 
-    length_m: float
-    stress_per_N: float
+    key: str
+    target: float
+    rel_tol: float = 0.01
+    rows: int = 3
+    reason: str = "held"
+
+
+@dataclass(frozen=True)
+class Reach:
+    """``row[key]`` at or above ``target``."""
+
+    key: str
+    target: float
+    reason: str = "reached"
+
+
+@dataclass(frozen=True)
+class AnyOf:
+    """The first of ``ends`` (in order) that holds ends the stage, with its reason."""
+
+    ends: tuple
 
 
 @dataclass(frozen=True)
 class Stage:
     """One loading stage.
 
-    modes: per axis (x, y, z) WallMode; target_Pa: (3,) servo targets (compression +);
-    strain_rate: (3,) 1/s closing rate for VELOCITY axes (each wall moves at rate L / 2);
-    end: Equilibrium or PostPeak; max_steps: hard limit (the stage reports it was hit).
-    reset_strain: measure strains from the start of this stage.
+    modes: per axis (x, y, z) WallMode, or None to leave the walls as they are;
+    target_Pa: (3,) servo targets (compression +); strain_rate: (3,) 1/s closing rate for
+    VELOCITY axes (each wall moves at rate L / 2); end: an end criterion (see the module);
+    max_steps: hard limit (the stage reports it was hit); reset_strain: measure strains
+    from the start of this stage; probe: the row recorder, ``probe(state, stage, pos_ref)``
+    -> an object with ``row(state, history) -> dict`` and ``load_strain(row, end) ->
+    (load, strain)`` (default ``WallRows``).
     """
 
     name: str
-    modes: tuple[WallMode, WallMode, WallMode]
+    modes: tuple[WallMode, WallMode, WallMode] | None
     target_Pa: tuple[float, float, float] = (0.0, 0.0, 0.0)
     strain_rate: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    end: Equilibrium | PostPeak = field(default_factory=Equilibrium)
+    end: Any = field(default_factory=Equilibrium)
     max_steps: int = 200_000
     reset_strain: bool = False
-    jaws: Jaws | None = None
+    probe: Any = None
 
 
 def apply_stage_walls(state: SimState, stage: Stage) -> SimState:
@@ -120,7 +146,8 @@ def axis_stress(wall_stress: np.ndarray) -> np.ndarray:
 
 
 class Progress:
-    """One-line progress on stderr: stage, steps, steps/s, estimated time left."""
+    """One-line progress on stderr: stage, steps, steps/s, estimated time left (a line
+    per 10 s when stderr is not a terminal). Disabled: silent."""
 
     def __init__(self, enabled: bool, total_hint: int = 0):
         self.enabled = bool(enabled)
@@ -136,7 +163,7 @@ class Progress:
         now = time.perf_counter()
         if stage != self.stage:  # rates and estimates per stage
             self.stage, self.t0 = stage, now - 1e-9
-        if now - self.last < (0.2 if self.tty else 10.0):  # a log file gets a line per 10 s
+        if now - self.last < (0.2 if self.tty else 10.0):
             return
         self.last = now
         el = now - self.t0
@@ -157,16 +184,45 @@ class StageResult:
     rows: dict[str, np.ndarray]
     steps: int
     ended_by: str  # "criterion" or "max_steps"
+    reason: str = ""  # which criterion: "equilibrium", "failure", "strain_limit", a Hold's or Reach's
 
 
 ROW_FIELDS = ("step", "time_s", "stress_Pa", "force_N", "wall_strain", "fit_strain", "volumetric_strain",
               "broken_tensile", "broken_shear", "unbalanced_ratio", "kinetic_energy_J")
 
 
+class WallRows:
+    """The default probe: a row of wall stresses (axis means), wall forces, wall strains,
+    the particles' affine-fit strains (from ``pos_ref``), broken bonds, the median
+    unbalanced ratio and the kinetic energy. Load and strain of a ``PostPeak``: the
+    means of the stress and the wall strain over its axes."""
+
+    fields = ROW_FIELDS
+
+    def __init__(self, state: SimState, stage: Stage, pos_ref: np.ndarray):
+        self.pos_ref = pos_ref
+
+    def row(self, s: SimState, h: History) -> dict:
+        fit = np.diag(homogeneous_strain(self.pos_ref, np.asarray(s.particles.pos)))
+        return {
+            "step": int(h["step"][-1]), "time_s": float(h["time"][-1]),
+            "stress_Pa": axis_stress(h["wall_stress"][-1]),
+            "force_N": axis_stress(np.asarray(s.walls.force)),
+            "wall_strain": h["strain"][-1], "fit_strain": fit, "volumetric_strain": float(np.sum(fit)),
+            "broken_tensile": int(h["broken_tensile"][-1]), "broken_shear": int(h["broken_shear"][-1]),
+            "unbalanced_ratio": float(np.median(h["unbalanced_ratio"])),
+            "kinetic_energy_J": float(h["kinetic_energy"][-1]),
+        }
+
+    def load_strain(self, row: dict, end: PostPeak) -> tuple[float, float]:
+        axes = list(end.axes)
+        return float(np.mean(row["stress_Pa"][axes])), float(np.mean(row["wall_strain"][axes]))
+
+
 def post_peak_update(end: PostPeak, info: dict, load: float, strain: float, cracks: int) -> bool:
     """One row of the ``PostPeak`` criterion: load (Pa), strain and broken bonds so far;
     ``info`` carries the peak and the drop's start between rows (start with ``{}``).
-    Returns True when the stage should stop."""
+    Returns True when the stage should stop (``info["reason"]`` says why)."""
     info["peak"] = max(info.get("peak", -np.inf), load)
     cracked = cracks > info.setdefault("cracks0", cracks)
     below = cracked and info["peak"] > end.min_peak_Pa and load < end.drop_to * info["peak"]
@@ -175,78 +231,97 @@ def post_peak_update(end: PostPeak, info: dict, load: float, strain: float, crac
     elif info.get("below_since") is None:
         info["below_since"] = strain
     past_peak = below and strain - info["below_since"] >= end.confirm_strain
+    info["reason"] = "failure" if past_peak else "strain_limit"
     return bool(past_peak or strain > end.strain_limit)
+
+
+def end_update(end, info: dict, stage: Stage, probe, row: dict) -> tuple[bool, float | None, str]:
+    """One row of an end criterion: (stop, fraction done or None, reason). ``info``
+    carries the criterion's state between rows (start with ``{}``)."""
+    if isinstance(end, AnyOf):
+        out = [end_update(e, info.setdefault(k, {}), stage, probe, row) for k, e in enumerate(end.ends)]
+        fraction = next((f for _, f, _ in out if f is not None), None)
+        for done, _, why in out:
+            if done:
+                return True, fraction, why
+        return False, fraction, ""
+    if isinstance(end, Equilibrium):
+        axes = [a for a, m in enumerate(stage.modes) if m is WallMode.SERVO]
+        targets = np.asarray(stage.target_Pa, float)[axes]
+        err = np.abs(row["stress_Pa"][axes] - targets)
+        ok = np.all(err <= np.maximum(end.stress_tol * np.abs(targets), end.abs_tol_Pa))
+        ok = ok and row["unbalanced_ratio"] < end.unbalanced
+        info["hold"] = info.get("hold", 0) + 1 if ok else 0
+        return info["hold"] >= end.hold, None, "equilibrium"
+    if isinstance(end, PostPeak):
+        load, strain = probe.load_strain(row, end)
+        done = post_peak_update(end, info, load, strain, row["broken_tensile"] + row["broken_shear"])
+        return done, min(1.0, strain / end.strain_limit), info["reason"]
+    if isinstance(end, Hold):
+        ok = abs(row[end.key] - end.target) < end.rel_tol * abs(end.target)
+        info["hold"] = info.get("hold", 0) + 1 if ok else 0
+        return info["hold"] >= end.rows, None, end.reason
+    if isinstance(end, Reach):
+        v = row[end.key]
+        return bool(v >= end.target), min(1.0, max(v, 0.0) / end.target), end.reason
+    raise TypeError(f"unknown end criterion {end!r}")
 
 
 def run_stage(
     state: SimState, model: Model, stage: Stage, pos_ref: np.ndarray, record_every: int = 50,
-    chunk_records: int = 10, progress: Progress | None = None, on_rows=None,
+    chunk_records: int = 10, progress: Progress | None = None, on_rows=None, result_file=None,
 ) -> tuple[SimState, StageResult]:
     """Run one stage to its end criterion. ``pos_ref`` (N, 3): positions that particle-fit
-    strains are measured from (updated by the caller at stage starts that reset strain).
-    ``on_rows(rows)`` is called with each chunk's rows (for result files)."""
-    state = apply_stage_walls(state, stage)
-    fields = ROW_FIELDS + (("jaw_force_N", "jaw_strain") if stage.jaws is not None else ())
-    if stage.jaws is not None and (state.grips is None or state.grips.mass.shape[0] != 2):
-        raise ValueError("a stage loaded by jaws needs state.grips with two grips (bottom, top)")
-    rows: dict[str, list] = {k: [] for k in fields}
-    info = {"hold": 0, "peak": -np.inf, "steps": 0, "stop": False}
-    servo_axes = [a for a, m in enumerate(stage.modes) if m is WallMode.SERVO]
-    targets = np.asarray(stage.target_Pa, float)
+    strains are measured from (updated by the caller at stage starts that reset strain;
+    see ``run_stages``). Each row goes to ``result_file`` (a ``results.ResultFile``,
+    flushed when the stage ends, also by an error) and to ``on_rows(rows)`` (one-row
+    arrays) if given."""
+    if stage.modes is not None:
+        state = apply_stage_walls(state, stage)
+    probe = (stage.probe or WallRows)(state, stage, pos_ref)
+    rows: dict[str, list] = {k: [] for k in getattr(probe, "fields", ())}
+    info = {"steps": 0, "stop": False, "reason": ""}
+    end_info: dict = {}
 
     def callback(s: SimState, h: History) -> bool:
-        sig = axis_stress(h["wall_stress"][-1])
-        fit = np.diag(homogeneous_strain(pos_ref, np.asarray(s.particles.pos)))
-        wall_strain = h["strain"][-1]
-        new = {
-            "step": int(h["step"][-1]), "time_s": float(h["time"][-1]), "stress_Pa": sig,
-            "force_N": axis_stress(np.asarray(s.walls.force)),
-            "wall_strain": wall_strain, "fit_strain": fit, "volumetric_strain": float(np.sum(fit)),
-            "broken_tensile": int(h["broken_tensile"][-1]), "broken_shear": int(h["broken_shear"][-1]),
-            "unbalanced_ratio": float(np.median(h["unbalanced_ratio"])),
-            "kinetic_energy_J": float(h["kinetic_energy"][-1]),
-        }
-        if stage.jaws is not None:
-            f = np.asarray(s.grips.force)[:, 2]
-            u = np.asarray(s.grips.displacement)[:, 2]
-            new["jaw_force_N"] = float(0.5 * (f[1] - f[0]))  # the disc pushes the top jaw up, the bottom down
-            new["jaw_strain"] = float((u[0] - u[1]) / stage.jaws.length_m)
-            # The jaws are the z "platens": their load and closure fill the z columns (the z
-            # walls are free), so stress-strain plots and files show the loading curve.
-            new["stress_Pa"] = np.array(sig, float)
-            new["stress_Pa"][2] = stage.jaws.stress_per_N * new["jaw_force_N"]
-            new["force_N"] = np.array(new["force_N"], float)
-            new["force_N"][2] = new["jaw_force_N"]
-            new["wall_strain"] = np.array(wall_strain, float)
-            new["wall_strain"][2] = new["jaw_strain"]
+        new = probe.row(s, h)
         for k, v in new.items():
-            rows[k].append(v)
+            rows.setdefault(k, []).append(v)
+        if result_file is not None:
+            result_file.row(stage.name, new)
         if on_rows is not None:
             on_rows({k: np.asarray([v]) for k, v in new.items()})
         info["steps"] += len(h) * record_every
-        frac = None
-        if isinstance(stage.end, Equilibrium):
-            err = np.abs(sig[servo_axes] - targets[servo_axes])
-            ok = np.all(err <= np.maximum(stage.end.stress_tol * np.abs(targets[servo_axes]), stage.end.abs_tol_Pa))
-            ok = ok and new["unbalanced_ratio"] < stage.end.unbalanced
-            info["hold"] = info["hold"] + 1 if ok else 0
-            done = info["hold"] >= stage.end.hold
-        else:
-            e = stage.end
-            if stage.jaws is not None:
-                load = stage.jaws.stress_per_N * new["jaw_force_N"]
-                strain = new["jaw_strain"]
-            else:
-                load = float(np.mean(sig[list(e.axes)]))
-                strain = float(np.mean(wall_strain[list(e.axes)]))
-            done = post_peak_update(e, info, load, strain, new["broken_tensile"] + new["broken_shear"])
-            frac = min(1.0, strain / e.strain_limit)
+        done, frac, why = end_update(stage.end, end_info, stage, probe, new)
         if progress is not None:
             progress.update(stage.name, info["steps"], frac)
-        info["stop"] = done
+        info["stop"], info["reason"] = done, why if done else ""
         return done
 
-    state, _ = run(state, model, stage.max_steps, record_every=record_every, chunk_records=chunk_records,
-                   callback=callback)
+    try:
+        state, _ = run(state, model, stage.max_steps, record_every=record_every, chunk_records=chunk_records,
+                       callback=callback)
+    finally:
+        if result_file is not None:
+            result_file.flush()
     out = {k: np.asarray(v) for k, v in rows.items()}
-    return state, StageResult(stage.name, out, info["steps"], "criterion" if info["stop"] else "max_steps")
+    return state, StageResult(stage.name, out, info["steps"], "criterion" if info["stop"] else "max_steps",
+                              info["reason"])
+
+
+def run_stages(state: SimState, model: Model, stages, record_every: int, chunk_records: int = 1,
+               progress: Progress | None = None, result_file=None, require_end: bool = True):
+    """Run ``stages`` one after the other (strains of the particle fit measured from the
+    start of the last stage that resets them). Every stage but the last must end by its
+    criterion (``require_end``), else RuntimeError. Returns (state, [StageResult])."""
+    results: list[StageResult] = []
+    pos_ref = np.asarray(state.particles.pos)
+    for k, stage in enumerate(stages):
+        if stage.reset_strain:
+            pos_ref = np.asarray(state.particles.pos)
+        state, res = run_stage(state, model, stage, pos_ref, record_every, chunk_records, progress,
+                               result_file=result_file)
+        results.append(res)
+        if require_end and res.ended_by == "max_steps" and k < len(stages) - 1:
+            raise RuntimeError(f"stage {stage.name!r} did not reach equilibrium in {stage.max_steps} steps")
+    return state, results

@@ -1,0 +1,188 @@
+"""The Brazilian test: a disc carved from a cube (``samples.disc_sample``) between two
+rigid jaws fitted to it (contact arc 2 alpha = ``JAW_ARC_DEG``), or between flat platens.
+sigma_t = Hondros' centre stress 2 P / (pi D t) (sin 2a - a) / sin a for the jaws, the
+ISRM 2 P / (pi D t) for flat platens (``measure.brazilian_tensile``).
+
+One loading stage: the jaws (grips 0: bottom, 1: top, each closing at the rate D / 2 as
+a platen would) or the z platens load the disc until the load has stayed below
+``drop_to`` x its peak for a further ``BRAZILIAN_CONFIRM_STRAIN`` of strain.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdem.genesis import Sample
+from jaxdem.grips import make_grips
+from jaxdem.lab import measure, plots
+from jaxdem.lab.compression import (DEFAULT_STRAIN_RATE, ROWS_PER_PERCENT, check_loading, cli_report, cli_sample,
+                                    cracks, finish, prepare, result_file)
+from jaxdem.lab.results import LabResult
+from jaxdem.lab.samples import disc_sample
+from jaxdem.lab.stages import PostPeak, Progress, Stage, StageResult, WallMode, WallRows, run_stages
+from jaxdem.params import MicroParams
+
+F, V = WallMode.FREE, WallMode.VELOCITY
+KIND = "brazilian"
+JAW_ARC_DEG = 60.0  # contact arc 2 alpha of the jaws: least jaw pressure per centre tension (docs/lab_tests.md)
+BRAZILIAN_CONFIRM_STRAIN = 0.002  # a Brazilian drop must last 0.2 % more strain: splitting, not seating
+
+
+def jaw_members(disc: Sample, diameter: float, arc_deg: float = JAW_ARC_DEG) -> np.ndarray:
+    """(N,) int: 0 for the particles of the bottom jaw, 1 for the top jaw, -1 for the disc.
+
+    A jaw is the disc's outer layer (outer surface within one mean particle diameter of
+    the rim) within +-arc_deg / 2 of the pole, made a rigid grip: a curved jaw that fits
+    the carved disc exactly and spreads the load over the arc and the whole thickness,
+    where a flat platen on the rough carved surface bears on its one or two highest
+    particles (docs/lab_tests.md). Raises ValueError if a jaw has fewer than 3 particles."""
+    if not 0 < arc_deg < 90:
+        raise ValueError(f"jaw arc must be in (0, 90) deg, got {arc_deg}")
+    c = 0.5 * (np.asarray(disc.box_lo) + np.asarray(disc.box_hi))
+    x = disc.pos - c
+    rho = np.hypot(x[:, 0], x[:, 2])
+    shell = 2 * float(np.mean(disc.radius))
+    outer = rho + disc.radius >= diameter / 2 - shell
+    polar = np.degrees(np.arctan2(np.abs(x[:, 0]), np.abs(x[:, 2])))  # angle from the nearer pole
+    member = np.where(outer & (polar <= arc_deg / 2), np.where(x[:, 2] > 0, 1, 0), -1)
+    counts = np.bincount(member[member >= 0], minlength=2)
+    if counts.min() < 3:
+        raise ValueError(f"Brazilian jaws of {arc_deg} deg hold {counts.tolist()} particles (need >= 3 each): "
+                         "sample too coarse or arc too small")
+    return member
+
+
+def jawed(disc: Sample, member: np.ndarray) -> Sample:
+    """The disc without the bonds that touch a jaw particle (jaws push, never pull)."""
+    free = member < 0
+    b = free[disc.bond_i] & free[disc.bond_j]
+    return dataclasses.replace(disc, bond_i=disc.bond_i[b], bond_j=disc.bond_j[b], bond_score=disc.bond_score[b])
+
+
+class JawRows(WallRows):
+    """Wall rows plus the jaws' load: force P = mean of the two grips' z reactions (N),
+    strain = their closure / D, stress 2 P / (pi D t). These fill the z columns of
+    ``force_N``, ``stress_Pa`` and ``wall_strain`` (the z walls are free), so
+    stress-strain plots and files show the loading curve; rows add ``jaw_force_N`` and
+    ``jaw_strain``."""
+
+    fields = WallRows.fields + ("jaw_force_N", "jaw_strain")
+
+    def __init__(self, state, stage: Stage, pos_ref, length_m: float, stress_per_N: float):
+        super().__init__(state, stage, pos_ref)
+        if state.grips is None or state.grips.mass.shape[0] != 2:
+            raise ValueError("a stage loaded by jaws needs state.grips with two grips (bottom, top)")
+        self.length_m, self.stress_per_N = length_m, stress_per_N
+
+    def row(self, s, h) -> dict:
+        new = super().row(s, h)
+        f = np.asarray(s.grips.force)[:, 2]
+        u = np.asarray(s.grips.displacement)[:, 2]
+        new["jaw_force_N"] = float(0.5 * (f[1] - f[0]))  # the disc pushes the top jaw up, the bottom down
+        new["jaw_strain"] = float((u[0] - u[1]) / self.length_m)
+        new["stress_Pa"] = np.array(new["stress_Pa"], float)
+        new["stress_Pa"][2] = self.stress_per_N * new["jaw_force_N"]
+        new["force_N"] = np.array(new["force_N"], float)
+        new["force_N"][2] = new["jaw_force_N"]
+        new["wall_strain"] = np.array(new["wall_strain"], float)
+        new["wall_strain"][2] = new["jaw_strain"]
+        return new
+
+    def load_strain(self, row: dict, end: PostPeak) -> tuple[float, float]:
+        return self.stress_per_N * row["jaw_force_N"], row["jaw_strain"]
+
+
+def summary(loading: StageResult, d: float, t: float, arc_deg: float | None, jaw_particles) -> dict:
+    """sigma_t at the peak load: Hondros' for the jaws' arc, the ISRM formula (its
+    point-load limit) for flat platens; the peak force, strain and cracks."""
+    r = loading.rows
+    jaws = "jaw_force_N" in r
+    force = r["jaw_force_N"] if jaws else r["force_N"][:, 2]
+    strain = r["jaw_strain"] if jaws else r["wall_strain"][:, 2]
+    kp, p_peak = measure.peak(force)
+    out = {"peak_MPa": measure.brazilian_tensile(p_peak, d, t, arc_deg if jaws else None) / 1e6,
+           "peak_isrm_MPa": measure.brazilian_tensile(p_peak, d, t) / 1e6, "peak_force_N": p_peak,
+           "strain_at_peak": float(strain[kp]), "E_GPa": None, "nu": None}
+    out.update(cracks(r, kp))
+    out.update({"disc_D_m": d, "disc_t_m": t, "loading": "jaws" if jaws else "flat platens"})
+    if jaws:
+        out.update({"jaw_arc_deg": arc_deg, "jaw_particles": jaw_particles})
+    return out
+
+
+def run(
+    sample: Sample,
+    params: MicroParams = MicroParams(),
+    strain_rate: float = DEFAULT_STRAIN_RATE,
+    dt_safety: float = 0.8,
+    dt: float | None = None,
+    dtype=jnp.float64,
+    drop_to: float = 0.8,
+    strain_limit: float = 0.03,
+    out: str | Path | None = None,
+    progress: bool = False,
+    record_every: int | None = None,
+    chunk_records: int = 1,
+    jaw_arc_deg: float | None = JAW_ARC_DEG,
+    sigma3_MPa: float = 0.0,
+    sigma2_MPa: float | None = None,
+) -> LabResult:
+    """A Brazilian test on the disc carved from the cube ``sample`` (``disc_sample``
+    defaults). ``jaw_arc_deg``: contact arc 2 alpha of the curved jaws that load the
+    disc (rigid grips fitted to it, see ``jaw_members``); None: flat platens (the z walls,
+    with the particles' friction). Either way the test ends once the load has stayed
+    below ``drop_to`` x its peak for a further ``BRAZILIAN_CONFIRM_STRAIN`` of strain, so
+    a local drop at the contacts that the load recovers from does not end it.
+    ``strain_limit``: or past this closure / D. Other arguments as ``compression.run``;
+    ``sigma3_MPa``/``sigma2_MPa`` are only recorded."""
+    sigma2_MPa = sigma3_MPa if sigma2_MPa is None else sigma2_MPa
+    if not 0 < dt_safety <= 1:
+        raise ValueError(f"timestep safety factor must be in (0, 1], got {dt_safety}")
+    check_loading(sigma3_MPa * 1e6, sigma2_MPa * 1e6, strain_rate)
+    disc, d, t = disc_sample(sample)
+    end = PostPeak(axes=(2,), drop_to=drop_to, strain_limit=strain_limit, confirm_strain=BRAZILIAN_CONFIRM_STRAIN)
+    member = None
+    if jaw_arc_deg is not None:
+        member = jaw_members(disc, d, jaw_arc_deg)
+        disc = jawed(disc, member)
+        # Walls all free: the jaws (rigid grips, velocity set below) carry the load.
+        probe = lambda state, stage, pos_ref: JawRows(state, stage, pos_ref, d, 2 / (np.pi * d * t))  # noqa: E731
+        stage = Stage("axial", (F, F, F), end=end, reset_strain=True, probe=probe)
+    else:
+        stage = Stage("axial", (F, F, V), strain_rate=(0, 0, strain_rate), end=end, reset_strain=True)
+        # Between frictionless flat platens a disc whose two contacts are not exactly
+        # aligned rotates away under the couple (force back to zero with no bond broken);
+        # the platens get the particles' friction, as steel jaws would.
+        if params.wall_friction == 0:
+            params = dataclasses.replace(params, wall_friction=params.friction)
+    t0 = time.perf_counter()
+    state, model, dt = prepare(disc, params, dtype, dt, dt_safety)
+    # Room for the whole strain limit (fine discs need more steps than a cube's default).
+    stage = dataclasses.replace(stage, max_steps=max(stage.max_steps, int(1.2 * strain_limit / (strain_rate * dt))))
+    if member is not None:
+        v = strain_rate * d / 2  # each jaw closes at rate D / 2, as a platen would
+        state = state.replace(grips=make_grips(member, np.asarray(state.particles.mass),
+                                               velocity=[[0.0, 0.0, v], [0.0, 0.0, -v]], dtype=dtype))
+    if record_every is None:
+        record_every = measure.record_interval(0.01 / (strain_rate * dt), ROWS_PER_PERCENT)
+    path, rf = result_file(out, KIND, disc, params, sigma3_MPa, sigma2_MPa, dt, strain_rate)
+    prog = Progress(progress, 0)
+    state, results = run_stages(state, model, [stage], record_every, chunk_records, prog, rf)
+    prog.close()
+    jaw_particles = None if member is None else np.bincount(member[member >= 0]).tolist()
+    return finish(KIND, disc, state, results, summary(results[-1], d, t, jaw_arc_deg, jaw_particles),
+                  sigma3_MPa, sigma2_MPa, t0, dt, strain_rate, path, rf)
+
+
+# --- command line (``python -m jaxdem test brazilian``) -----------------------------------
+
+def cli(args, params: MicroParams, dtype, out: Path) -> int:
+    sample = cli_sample(args)
+    r = run(sample, params, strain_rate=args.rate or DEFAULT_STRAIN_RATE, dtype=dtype, out=out,
+            progress=not args.json)
+    plots.plot(r, out / f"{Path(r.path).stem}.png")
+    return cli_report(r, args.json)

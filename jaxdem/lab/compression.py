@@ -1,0 +1,286 @@
+"""Compression tests on a bonded cube (SPEC section 3), each a short list of loading stages.
+
+    uniaxial:   axial loading, lateral faces free
+    triaxial:   isotropic sigma_3; axial loading with the lateral faces servo-held at sigma_3
+    polyaxial:  isotropic sigma_3; x held at sigma_3 while y and z rise to sigma_2; axial
+                loading with x at sigma_3 and y at sigma_2
+    biaxial:    isotropic sigma_3; x held at sigma_3, y and z loaded together
+
+Strains are compression positive and measured from the start of the loading stage: the
+axial strain from the platens, lateral strains from servo walls or, on free faces, from
+the best affine fit of the particle displacements. E is the secant modulus of the
+deviator stress at 50 % of its peak; nu = -d(lateral)/d(axial) between 30 % and 60 % of
+the peak deviator.
+
+``run`` is one test; ``prepare``, ``result_file`` and ``finish`` are the steps every
+stage-table test shares (the Brazilian test uses them too).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+
+from criteria.fracture_tensor import fracture_tensor
+from criteria.joints import parse_system
+from jaxdem import genesis
+from jaxdem.genesis import Sample
+from jaxdem.joints import as_joint_sets
+from jaxdem.lab import measure, plots
+from jaxdem.lab.results import LabResult, ResultFile, complete_summary
+from jaxdem.lab.samples import SAMPLE_CACHE, cached_sample
+from jaxdem.lab.stages import Equilibrium, PostPeak, Progress, Stage, StageResult, WallMode, run_stages
+from jaxdem.params import MicroParams
+from jaxdem.timestep import critical_timestep
+
+F, S, V = WallMode.FREE, WallMode.SERVO, WallMode.VELOCITY
+KINDS = ("uniaxial", "triaxial", "polyaxial", "biaxial")
+DEFAULT_STRAIN_RATE = 0.1  # 1/s; see docs/lab_tests.md for the loading-rate study
+ROWS_PER_PERCENT = 200  # default history rows per 1 % axial strain
+
+
+def check_loading(sigma3: float, sigma2: float, rate: float) -> None:
+    """The checks every stage table makes on its stresses (Pa) and strain rate (1/s)."""
+    if not (np.isfinite(sigma3) and np.isfinite(sigma2)) or sigma3 < 0:
+        raise ValueError(f"sigma_3 must be finite and >= 0, got {sigma3 / 1e6} MPa")
+    if sigma2 < sigma3:
+        raise ValueError(f"sigma_2 ({sigma2 / 1e6} MPa) must be >= sigma_3 ({sigma3 / 1e6} MPa)")
+    if not rate > 0:
+        raise ValueError(f"strain rate must be positive, got {rate} 1/s")
+
+
+def stages_for(kind: str, sigma3: float, sigma2: float, rate: float, drop_to: float, strain_limit: float) -> list[Stage]:
+    """The loading stages of a compression test (stresses in Pa, compression positive)."""
+    if kind not in KINDS:
+        raise ValueError(f"unknown test {kind!r}; choose one of {', '.join(KINDS)}")
+    check_loading(sigma3, sigma2, rate)
+    post = PostPeak(axes=(2,), drop_to=drop_to, strain_limit=strain_limit)
+    if kind == "uniaxial" or (kind == "triaxial" and sigma3 == 0):
+        if sigma3 > 0 or sigma2 > 0:
+            raise ValueError("a uniaxial test has sigma_2 = sigma_3 = 0")
+        return [Stage("axial", (F, F, V), strain_rate=(0, 0, rate), end=post, reset_strain=True)]
+    lateral_x = S if sigma3 > 0 else F
+    iso = Stage("isotropic", (lateral_x, S, S) if sigma3 > 0 else (F, F, F), target_Pa=(sigma3,) * 3, end=Equilibrium())
+    stages = [iso] if sigma3 > 0 else []
+    if kind == "triaxial":
+        if sigma2 != sigma3:
+            raise ValueError(f"a triaxial test has sigma_2 = sigma_3, got {sigma2 / 1e6} and {sigma3 / 1e6} MPa")
+        stages.append(Stage("axial", (S, S, V), target_Pa=(sigma3, sigma3, 0), strain_rate=(0, 0, rate),
+                            end=post, reset_strain=True))
+    elif kind == "polyaxial":
+        if sigma2 > sigma3:
+            stages.append(Stage("raise_sigma2", (lateral_x, S, S), target_Pa=(sigma3, sigma2, sigma2), end=Equilibrium()))
+        stages.append(Stage("axial", (lateral_x, S, V), target_Pa=(sigma3, sigma2, 0), strain_rate=(0, 0, rate),
+                            end=post, reset_strain=True))
+    elif kind == "biaxial":
+        if sigma2 != sigma3:
+            raise ValueError("a biaxial test sets sigma_2 = sigma_1; pass sigma_2 = sigma_3 (or omit it)")
+        stages.append(Stage("axial", (lateral_x, V, V), target_Pa=(sigma3, 0, 0), strain_rate=(0, rate, rate),
+                            end=PostPeak(axes=(1, 2), drop_to=drop_to, strain_limit=strain_limit), reset_strain=True))
+    return stages
+
+
+def cracks(rows: dict, k: int) -> dict:
+    """Broken bonds at row ``k`` (the peak) and at the end, by mode."""
+    return {"cracks_at_peak": int(rows["broken_tensile"][k] + rows["broken_shear"][k]),
+            "cracks_tensile": int(rows["broken_tensile"][-1]), "cracks_shear": int(rows["broken_shear"][-1])}
+
+
+def summary(kind: str, loading: StageResult, sigma3: float, sigma2: float) -> dict:
+    """Peak, E, nu, strain at the peak and cracks of the loading stage (SI in, MPa/GPa out)."""
+    r = loading.rows
+    sig = r["stress_Pa"]
+    axes = [1, 2] if kind == "biaxial" else [2]
+    s1 = sig[:, axes].mean(1)
+    ax = r["wall_strain"][:, axes].mean(1)
+    lat_axes = [0] if kind == "biaxial" else [0, 1]
+    free = kind == "uniaxial" or sigma3 == 0
+    lat_src = r["fit_strain"] if free else r["wall_strain"]
+    lat = lat_src[:, lat_axes].mean(1)
+    dev = s1 - s1[0] if len(s1) else s1
+    kp, peak = measure.peak(s1)
+    try:
+        e_mod, _ = measure.secant_modulus(dev, ax, 0.5)
+    except ValueError:
+        e_mod = float("nan")
+    try:
+        nu = measure.poisson_ratio(ax, lat, dev)
+    except ValueError:
+        nu = float("nan")
+    out = {"peak_MPa": peak / 1e6, "E_GPa": e_mod / 1e9, "nu": nu, "strain_at_peak": float(ax[kp]),
+           "E_definition": "secant of the deviator stress at 50 % of its peak"}
+    out.update(cracks(r, kp))
+    out.update({"sigma2_reached_MPa": float(sig[0, 1] / 1e6) if kind != "biaxial" else None,
+                "sigma3_reached_MPa": float(sig[0, 0] / 1e6)})
+    return out
+
+
+def prepare(sample: Sample, params: MicroParams, dtype, dt: float | None, dt_safety: float, joint_sets=(),
+            joint_sides_checking: bool = True):
+    """The engine state of ``sample`` (joints cut if given), the timestep (``dt``, else
+    ``dt_safety`` x the critical one) and the model. Returns (state, model, dt)."""
+    state = genesis.to_state(sample, params, dtype, joint_sets=joint_sets, joint_sides_checking=joint_sides_checking)
+    if dt is None:
+        dt = dt_safety * critical_timestep(state, params.model(1.0, dtype))
+    elif not dt > 0:
+        raise ValueError(f"timestep must be positive, got {dt} s")
+    return state, params.model(dt, dtype), dt
+
+
+def result_file(out, kind: str, sample: Sample, params: MicroParams, sigma3_MPa: float, sigma2_MPa: float,
+                dt: float, strain_rate: float, joint_sets=(), joint_sides_checking: bool = True):
+    """(path, ResultFile) of a stage-table test in folder ``out``, or (None, None)."""
+    if out is None:
+        return None, None
+    tag = "" if not joint_sets else "_j" + "+".join(js.label.replace("/", "-") for js in joint_sets) + (
+        "" if joint_sides_checking else "_noJSC")
+    path = Path(out) / f"{kind}_s3-{sigma3_MPa:g}_s2-{sigma2_MPa:g}_N{sample.n_particles}_seed{sample.seed}{tag}.h5"
+    return path, ResultFile(path, {"test": kind, "sigma3_MPa": sigma3_MPa, "sigma2_MPa": sigma2_MPa,
+                                   "params": vars(params), "sample": sample.report, "dt_s": dt,
+                                   "strain_rate_per_s": strain_rate,
+                                   "joint_sets": [dataclasses.asdict(js) for js in joint_sets],
+                                   "joint_sides_checking": bool(joint_sides_checking)})
+
+
+def finish(kind: str, sample: Sample, state, results: list[StageResult], summary_: dict, sigma3_MPa: float,
+           sigma2_MPa: float, t0: float, dt: float, strain_rate: float, path, rf,
+           joint_sets=(), joint_sides_checking: bool = True) -> LabResult:
+    """Add the keys every stage-table test's summary has, write it and return the result."""
+    summary_.update({
+        "test": kind, "particles": sample.n_particles, "sigma2_MPa": sigma2_MPa if kind != "biaxial" else None,
+        "sigma3_MPa": sigma3_MPa, "steps": int(sum(r.steps for r in results)), "wall_s": time.perf_counter() - t0,
+        "dt_s": dt, "strain_rate_per_s": strain_rate, "loading_ended_by": results[-1].ended_by,
+        "result_file": str(path) if path else None,
+    })
+    if joint_sets:
+        ft = np.asarray(fracture_tensor(joint_sets, sample.box_lo, sample.box_hi))
+        summary_.update({
+            "joints": "+".join(js.label for js in joint_sets),
+            "joint_spacing_m": [js.spacing_m for js in joint_sets], "joint_count": [js.count for js in joint_sets],
+            "joint_sides_checking": bool(joint_sides_checking),
+            "bonds_removed": int(sample.n_bonds - state.bonds.i.shape[0]),
+            "F11": float(ft[2, 2]), "F22": float(ft[1, 1]), "F33": float(ft[0, 0]),
+        })
+    if rf:
+        rf.finish(summary_)
+    return LabResult(kind, summary_, results, path, state)
+
+
+def run(
+    kind: str,
+    sample: Sample,
+    params: MicroParams = MicroParams(),
+    sigma3_MPa: float = 0.0,
+    sigma2_MPa: float | None = None,
+    strain_rate: float = DEFAULT_STRAIN_RATE,
+    dt_safety: float = 0.8,
+    dt: float | None = None,
+    dtype=jnp.float64,
+    drop_to: float = 0.8,
+    strain_limit: float = 0.03,
+    out: str | Path | None = None,
+    progress: bool = False,
+    record_every: int | None = None,
+    chunk_records: int = 1,
+    joint_sets=(),
+    joint_sides_checking: bool = True,
+) -> LabResult:
+    """Run one compression test on ``sample`` and return its result (written to ``out`` if given).
+
+    Stresses in MPa at this edge, SI inside. ``drop_to``: stop when the loaded stress
+    falls below this fraction of its peak; ``strain_limit``: or past this axial strain.
+    ``record_every``: steps between history rows (default: ``ROWS_PER_PERCENT`` rows per
+    1 % axial strain). ``dt``: fixed timestep (s) instead of ``dt_safety`` x the critical
+    timestep. ``joint_sets``: ``criteria.joints.JointSet`` items cut through the sample's
+    box (persistent joints, smooth-joint law with ``params.joint_*``; see
+    ``genesis.to_state``); the summary then adds ``joints``, ``bonds_removed`` and the
+    fracture tensor components ``F11``, ``F22``, ``F33`` (sigma_1 = z, sigma_2 = y,
+    sigma_3 = x; SPEC section 4).
+    """
+    sigma2_MPa = sigma3_MPa if sigma2_MPa is None else sigma2_MPa
+    s3, s2 = sigma3_MPa * 1e6, sigma2_MPa * 1e6
+    if not 0 < dt_safety <= 1:
+        raise ValueError(f"timestep safety factor must be in (0, 1], got {dt_safety}")
+    stages = stages_for(kind, s3, s2, strain_rate, drop_to, strain_limit)
+    t0 = time.perf_counter()
+    joint_sets = as_joint_sets(joint_sets)
+    state, model, dt = prepare(sample, params, dtype, dt, dt_safety, joint_sets, joint_sides_checking)
+    if record_every is None:
+        record_every = measure.record_interval(0.01 / (strain_rate * dt), ROWS_PER_PERCENT)
+    path, rf = result_file(out, kind, sample, params, sigma3_MPa, sigma2_MPa, dt, strain_rate,
+                           joint_sets, joint_sides_checking)
+    prog = Progress(progress, 0)
+    state, results = run_stages(state, model, stages, record_every, chunk_records, prog, rf)
+    prog.close()
+    return finish(kind, sample, state, results, summary(kind, results[-1], s3, s2), sigma3_MPa, sigma2_MPa,
+                  t0, dt, strain_rate, path, rf, joint_sets, joint_sides_checking)
+
+
+# --- command line (``python -m jaxdem test uniaxial|triaxial|polyaxial|biaxial``) ---------
+
+def cli_joint_sets(args):
+    """The --joints system ('030/15,075/45' or '030/15+075/45') as JointSets, or ()."""
+    if args.joints is None:
+        return ()
+    text = args.joints.replace(",", "+")
+    try:
+        return parse_system(text, args.spacing / 1e3, args.count)
+    except ValueError as e:
+        raise ValueError(f"--joints {args.joints!r}: {e}") from None
+
+
+def cli_check(args) -> None:
+    """The checks of a compression test's options (before any sample genesis)."""
+    if args.no_jsc and args.joints is None:
+        raise ValueError("--no-jsc needs joints (--joints, or direct-shear / joint-normal)")
+    cli_joint_sets(args)
+    if args.kind == "triaxial" and args.s2 is not None and args.s2 != args.s3:
+        raise ValueError(f"triaxial needs --s2 = --s3 (or no --s2), got --s2 {args.s2} --s3 {args.s3}")
+    if args.s2 is not None and args.s2 < args.s3:
+        raise ValueError(f"--s2 ({args.s2} MPa) must be >= --s3 ({args.s3} MPa)")
+
+
+def intact_peak(out, kind: str, s3: float, s2: float, n: int, seed: int):
+    """Peak (MPa) of a complete intact result file of the same test in ``out``, else None."""
+    s = complete_summary(Path(out) / f"{kind}_s3-{s3:g}_s2-{s2:g}_N{n}_seed{seed}.h5")
+    try:
+        return None if s is None else float(s["peak_MPa"])
+    except (KeyError, ValueError, TypeError):
+        return None
+
+
+def cli_sample(args) -> Sample:
+    """The cached cube of the command line's --particles (default: the command's) and --seed."""
+    if args.particles is None:
+        args.particles = args.default_particles
+    if not args.json:
+        print(f"sample: {args.particles} particles, seed {args.seed} (cached in {SAMPLE_CACHE})", file=sys.stderr)
+    return cached_sample(args.particles, args.seed)
+
+
+def cli_report(r: LabResult, quiet: bool) -> int:
+    """Print a stage-table test's summary (one JSON object with --json)."""
+    if quiet:
+        print(json.dumps(r.summary))
+    else:
+        s = r.summary
+        print(f"{s['test']}: peak {s['peak_MPa']:.3f} MPa, E {s['E_GPa']} GPa, nu {s['nu']}, "
+              f"{s['steps']} steps in {s['wall_s']:.1f} s -> {s['result_file']}")
+    return 0
+
+
+def cli(args, params: MicroParams, dtype, out: Path) -> int:
+    joint_sets = cli_joint_sets(args)
+    sample = cli_sample(args)
+    r = run(args.kind, sample, params, args.s3, args.s2, strain_rate=args.rate or DEFAULT_STRAIN_RATE, dtype=dtype,
+            out=out, progress=not args.json, joint_sets=joint_sets, joint_sides_checking=not args.no_jsc)
+    plots.plot(r, out / f"{Path(r.path).stem}.png")
+    if joint_sets:
+        s2 = args.s3 if args.s2 is None else args.s2
+        r.summary["intact_peak_MPa"] = intact_peak(out, args.kind, args.s3, s2, sample.n_particles, args.seed)
+    return cli_report(r, args.json)

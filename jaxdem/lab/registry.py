@@ -1,0 +1,109 @@
+"""The one registry of lab test kinds: name -> its module, its command-line runner and the
+``test`` options it takes. ``python -m jaxdem test`` builds its choices and options from
+it (``jaxdem.cli``); a new lab test is one new module plus one entry here.
+
+``run_test(kind, sample, ...)`` is the entry point of the tests on a cube sample (the
+compression tests and the Brazilian test).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
+from typing import Callable
+
+import jax.numpy as jnp
+
+from jaxdem.genesis import Sample
+from jaxdem.lab import brazilian, compression, direct_shear, joint_normal
+from jaxdem.lab.options import TEST_OPTIONS
+from jaxdem.lab.results import LabResult
+from jaxdem.params import MicroParams
+
+
+@dataclass(frozen=True)
+class LabTest:
+    """A registered test: ``cli(args, params, dtype, out) -> exit status`` runs it from the
+    command line after ``check(args)`` (raises ValueError) and the common option check;
+    ``options``: the ``options.TEST_OPTIONS`` it takes (any other given is refused)."""
+
+    name: str
+    module: ModuleType
+    cli: Callable
+    options: tuple[str, ...]
+    check: Callable | None = None
+    help: str = ""
+
+
+_JOINTED_CUBE = ("rate", "joints", "spacing", "count", "no_jsc")
+_JOINT = ("dmin", "no_jsc")
+TESTS: dict[str, LabTest] = {t.name: t for t in (
+    LabTest("uniaxial", compression, compression.cli, _JOINTED_CUBE, compression.cli_check,
+            "axial loading, lateral faces free"),
+    LabTest("brazilian", brazilian, brazilian.cli, ("rate",), None, "a disc between curved jaws: tensile strength"),
+    LabTest("triaxial", compression, compression.cli, ("s3", "s2") + _JOINTED_CUBE, compression.cli_check,
+            "sigma_3 on the lateral faces, axial loading"),
+    LabTest("polyaxial", compression, compression.cli, ("s3", "s2") + _JOINTED_CUBE, compression.cli_check,
+            "sigma_3 on x, sigma_2 on y, axial loading"),
+    LabTest("biaxial", compression, compression.cli, ("s3", "s2") + _JOINTED_CUBE, compression.cli_check,
+            "sigma_3 on x, y and z loaded together"),
+    LabTest("direct-shear", direct_shear, direct_shear.cli, ("normal", "shear_rate", "displacement") + _JOINT,
+            direct_shear.cli_check, "direct shear of a jointed cylinder at constant normal stress"),
+    LabTest("joint-normal", joint_normal, joint_normal.cli, ("rate", "max_stress") + _JOINT,
+            direct_shear.cli_check, "joint normal stiffness of a jointed cylinder"),
+)}
+for _t in TESTS.values():
+    assert set(_t.options) <= set(TEST_OPTIONS), _t.name
+
+
+def names() -> tuple[str, ...]:
+    return tuple(TESTS)
+
+
+def check_options(kind: str, args) -> None:
+    """Refuse the options given (not at their defaults) that test ``kind`` does not take,
+    then make the test's own checks. Raises ValueError with one line."""
+    test = TESTS[kind]
+    for dest, opt in TEST_OPTIONS.items():
+        if dest not in test.options and getattr(args, dest) != opt.default:
+            takers = ", ".join(t.name for t in TESTS.values() if dest in t.options)
+            raise ValueError(f"a {kind} test takes no {opt.flag} ({opt.flag} works with {takers})")
+    if test.check is not None:
+        test.check(args)
+
+
+def run_test(
+    kind: str,
+    sample: Sample,
+    params: MicroParams = MicroParams(),
+    sigma3_MPa: float = 0.0,
+    sigma2_MPa: float | None = None,
+    strain_rate: float = compression.DEFAULT_STRAIN_RATE,
+    dt_safety: float = 0.8,
+    dt: float | None = None,
+    dtype=jnp.float64,
+    drop_to: float = 0.8,
+    strain_limit: float = 0.03,
+    out: str | Path | None = None,
+    progress: bool = False,
+    record_every: int | None = None,
+    chunk_records: int = 1,
+    joint_sets=(),
+    joint_sides_checking: bool = True,
+    jaw_arc_deg: float | None = brazilian.JAW_ARC_DEG,
+) -> LabResult:
+    """Run one test on the cube ``sample``: a compression test (``compression.run``:
+    uniaxial, triaxial, polyaxial, biaxial; ``joint_sets`` allowed) or the Brazilian test
+    (``brazilian.run`` on the disc carved from it; ``jaw_arc_deg``). Stresses in MPa."""
+    kw = dict(strain_rate=strain_rate, dt_safety=dt_safety, dt=dt, dtype=dtype, drop_to=drop_to,
+              strain_limit=strain_limit, out=out, progress=progress, record_every=record_every,
+              chunk_records=chunk_records)
+    if kind == brazilian.KIND:
+        if len(joint_sets):
+            raise ValueError("joints in a Brazilian disc are not supported")
+        return brazilian.run(sample, params, jaw_arc_deg=jaw_arc_deg, sigma3_MPa=sigma3_MPa, sigma2_MPa=sigma2_MPa,
+                             **kw)
+    if kind not in compression.KINDS:
+        raise ValueError(f"unknown test {kind!r}; choose one of {', '.join(compression.KINDS + (brazilian.KIND,))}")
+    return compression.run(kind, sample, params, sigma3_MPa, sigma2_MPa, joint_sets=joint_sets,
+                           joint_sides_checking=joint_sides_checking, **kw)
