@@ -20,9 +20,9 @@ def homogeneous_strain(pos0: np.ndarray, pos: np.ndarray, trim_mads: float = TRI
     Least squares over all particles, then trimmed: particles whose residual |u - H x - c|
     exceeds median + ``trim_mads`` x 1.4826 MAD of the kept particles' residuals (plus
     1e-9 of the rms displacement, so an exactly affine field drops nobody) are left out
-    and the fit repeated, at most ``max_rounds`` times. One thrown-off particle of 2,000
-    moved 6.5 mm against the sample's 0.1 mm and took the least-squares lateral strain,
-    hence nu, from 0.22 to 0.31; the trimmed fit gives 0.220 for trim_mads from 4 to 12.
+    and the fit repeated, at most ``max_rounds`` times: a single thrown-off particle moves
+    far more than the sample and drags a plain least-squares lateral strain, hence nu,
+    off; the trimmed fit does not depend on ``trim_mads`` over a wide range.
     ``trim_mads`` = inf: plain least squares. Used where a face is free (no wall to
     measure), e.g. lateral strain in a uniaxial test.
     """
