@@ -92,7 +92,8 @@ def main(argv=None) -> int:
         p.add_argument(RATE.flag, **RATE.kwargs)
         p.add_argument("--json", action="store_true", help="print one JSON object, no progress bar")
 
-    t = sub.add_parser("test", help="run a lab test (" + ", ".join(registry.names()) + ")")
+    t = sub.add_parser("test", help="run a lab test (" + ", ".join(registry.names()) + ")",
+                       description=registry.describe(), formatter_class=argparse.RawDescriptionHelpFormatter)
     t.add_argument("kind", choices=registry.names())
     for opt in TEST_OPTIONS.values():
         if opt is not RATE:  # --rate: with the sample arguments (every lab command)

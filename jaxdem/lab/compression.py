@@ -39,7 +39,13 @@ from jaxdem.params import MicroParams
 from jaxdem.timestep import critical_timestep
 
 F, S, V = WallMode.FREE, WallMode.SERVO, WallMode.VELOCITY
-KINDS = ("uniaxial", "triaxial", "polyaxial", "biaxial")
+DESCRIPTIONS = {  # the compression kinds (the registry's entries are made from these)
+    "uniaxial": "axial loading, lateral faces free",
+    "triaxial": "sigma_3 on the lateral faces, axial loading",
+    "polyaxial": "sigma_3 on x, sigma_2 on y, axial loading",
+    "biaxial": "sigma_3 on x, y and z loaded together",
+}
+KINDS = tuple(DESCRIPTIONS)
 DEFAULT_STRAIN_RATE = 0.1  # 1/s; see docs/lab_tests.md for the loading-rate study
 ROWS_PER_PERCENT = 200  # default history rows per 1 % axial strain
 

@@ -38,18 +38,12 @@ class LabTest:
 _JOINTED_CUBE = ("rate", "joints", "spacing", "count", "no_jsc")
 _JOINT = ("dmin", "no_jsc")
 TESTS: dict[str, LabTest] = {t.name: t for t in (
-    LabTest("uniaxial", compression, compression.cli, _JOINTED_CUBE, compression.cli_check,
-            "axial loading, lateral faces free"),
-    LabTest("brazilian", brazilian, brazilian.cli, ("rate",), None, "a disc between curved jaws: tensile strength"),
-    LabTest("triaxial", compression, compression.cli, ("s3", "s2") + _JOINTED_CUBE, compression.cli_check,
-            "sigma_3 on the lateral faces, axial loading"),
-    LabTest("polyaxial", compression, compression.cli, ("s3", "s2") + _JOINTED_CUBE, compression.cli_check,
-            "sigma_3 on x, sigma_2 on y, axial loading"),
-    LabTest("biaxial", compression, compression.cli, ("s3", "s2") + _JOINTED_CUBE, compression.cli_check,
-            "sigma_3 on x, y and z loaded together"),
-    LabTest("direct-shear", direct_shear, direct_shear.cli, ("normal", "shear_rate", "displacement") + _JOINT,
+    *(LabTest(k, compression, compression.cli, (() if k == "uniaxial" else ("s3", "s2")) + _JOINTED_CUBE,
+              compression.cli_check, compression.DESCRIPTIONS[k]) for k in compression.KINDS),
+    LabTest(brazilian.KIND, brazilian, brazilian.cli, ("rate",), None, "a disc between curved jaws: tensile strength"),
+    LabTest(direct_shear.KIND, direct_shear, direct_shear.cli, ("normal", "shear_rate", "displacement") + _JOINT,
             direct_shear.cli_check, "direct shear of a jointed cylinder at constant normal stress"),
-    LabTest("joint-normal", joint_normal, joint_normal.cli, ("rate", "max_stress") + _JOINT,
+    LabTest(joint_normal.KIND, joint_normal, joint_normal.cli, ("rate", "max_stress") + _JOINT,
             direct_shear.cli_check, "joint normal stiffness of a jointed cylinder"),
 )}
 for _t in TESTS.values():
@@ -58,6 +52,11 @@ for _t in TESTS.values():
 
 def names() -> tuple[str, ...]:
     return tuple(TESTS)
+
+
+def describe() -> str:
+    """One line per test kind: its name and what it does (the CLI's ``test --help``)."""
+    return "\n".join(f"{t.name}: {t.help}" for t in TESTS.values())
 
 
 def check_options(kind: str, args) -> None:
