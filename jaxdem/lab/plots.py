@@ -1,28 +1,37 @@
-"""Plots of lab tests (matplotlib, Agg; PNG): stress-strain curves and cracks, the
-Brazilian load curve, the Mohr-Coulomb fit, direct shear and joint closure curves.
-``plot(result, path)`` draws a result's own figure."""
+"""Plots of lab tests (PNG files): stress-strain curves and cracks, the Brazilian load
+curve, the Mohr-Coulomb fit, direct shear and joint closure curves. ``plot(result,
+path)`` draws a result's own figure.
+
+The figures are ``matplotlib.figure.Figure`` objects drawn straight to their files: no
+pyplot figure, no change of the session's backend (a notebook that imports the lab keeps
+its inline plots; a machine without a display needs none).
+"""
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from jaxdem.lab import measure  # noqa: E402
-from jaxdem.lab.results import JointTestResult, LabResult  # noqa: E402
+from jaxdem.lab import measure
+from jaxdem.lab.results import JointTestResult, LabResult
 
 
 def save_figure(fig, path) -> Path:
-    """Lay out, write (PNG at 110 dpi, parent folders made) and close ``fig``; returns the path."""
+    """Lay out, write (PNG at 110 dpi, parent folders made) and close ``fig`` (a pyplot
+    figure is closed too); returns the path."""
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def _figure(ncols: int, figsize):
+    fig = Figure(figsize=figsize)
+    return fig, fig.subplots(1, ncols)
 
 
 def _cracks(ax, x, rows, xlabel: str) -> None:
@@ -43,7 +52,7 @@ def compression(result: LabResult, path) -> Path:
     free = result.summary.get("sigma3_MPa", 0) == 0
     lat = (r["fit_strain"] if free else r["wall_strain"])[:, 0] * 100
     vol = r["volumetric_strain"] * 100
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    fig, (a, b) = _figure(2, (10, 4))
     a.plot(ax_strain, s1, label="axial")
     a.plot(lat, s1, label="lateral (x)")
     a.plot(vol, s1, label="volumetric")
@@ -62,7 +71,7 @@ def brazilian(result: LabResult, path) -> Path:
     force = r["jaw_force_N"] if jaws else r["force_N"][:, 2]
     closure = (r["jaw_strain"] if jaws else r["wall_strain"][:, 2]) * 100
     isrm = measure.brazilian_tensile(force, s["disc_D_m"], s["disc_t_m"]) / 1e6
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    fig, (a, b) = _figure(2, (10, 4))
     a.plot(closure, isrm)
     a.set_xlabel("platen closure / D, %")
     a.set_ylabel("2 P / (pi D t), MPa")
@@ -75,7 +84,7 @@ def direct_shear(result: JointTestResult, path) -> Path:
     """Shear stress and normal displacement against shear displacement."""
     r = result.rows["shear"]
     s = result.summary
-    fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.6))
+    fig, (a, b) = _figure(2, (9, 3.6))
     u = 1e3 * r["shear_displacement_m"]
     a.plot(u, r["shear_stress_Pa"] / 1e6)
     a.axhline(s["joint_friction"] * s["normal_MPa"], ls=":", c="k", lw=0.8, label=r"$\mu_J \sigma_n$")
@@ -91,7 +100,7 @@ def joint_normal(result: JointTestResult, path) -> Path:
     """Axial stress against joint closure, linear and log stress."""
     c = result.rows["closure"]
     s = result.summary
-    fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.6))
+    fig, (a, b) = _figure(2, (9, 3.6))
     x = 1e3 * c["closure_m"]
     a.plot(x, c["axial_stress_Pa"] / 1e6)
     a.set(xlabel="joint closure (mm)", ylabel="normal stress (MPa)", title="joint normal stiffness test")
@@ -106,7 +115,7 @@ def mohr_coulomb(props: dict, path) -> Path:
     s3 = np.asarray(props["triaxial_sigma3_MPa"])
     s1 = np.asarray(props["triaxial_peak_MPa"])
     x = np.linspace(0, s3.max() * 1.1, 50)
-    fig, a = plt.subplots(figsize=(5, 4))
+    fig, a = _figure(1, (5, 4))
     a.plot(s3, s1, "o", label="simulated peaks")
     a.plot(x, props["C0_MPa"] + props["q"] * x, "-",
            label=f"c = {props['cohesion_MPa']:.2f} MPa, phi = {props['friction_deg']:.1f} deg")
