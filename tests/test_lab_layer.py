@@ -1,0 +1,84 @@
+"""The lab layer's plumbing, without simulations: the buffered result file, the
+registry of test kinds and the CLI built from it, the shared rules of measure."""
+from __future__ import annotations
+
+import argparse
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+import jaxdem  # noqa: F401  (float64)
+from jaxdem import cli
+from jaxdem.lab import measure, registry
+from jaxdem.lab.options import TEST_OPTIONS
+from jaxdem.lab.results import ResultFile, complete_summary
+from jaxdem.lab.stages import AnyOf, Hold, PostPeak, Reach, Stage, end_update
+
+
+def test_result_file_buffers_rows_and_writes_them_in_chunks(tmp_path):
+    rf = ResultFile(tmp_path / "r.h5", {"test": "x"}, flush_rows=50, flush_s=1e9)
+    for k in range(120):
+        rf.row("a", {"step": k, "stress_Pa": np.array([1.0, 2.0, 3.0]) * k})
+        if k == 60:
+            with h5py.File(rf.path) as f:  # one chunk of 50 written, the rest buffered
+                assert f["stages/a/step"].shape == (50,) and not f.attrs["complete"]
+    rf.flush()  # what the stage runner does when a stage ends (also by an error)
+    with h5py.File(rf.path) as f:
+        assert f["stages/a/step"][()].tolist() == list(range(120))
+        assert f["stages/a/stress_Pa"].shape == (120, 3) and f["stages/a/step"].dtype == np.int64
+    assert complete_summary(rf.path) is None  # not finished: an interrupted run
+    rf.rows("b", {"closure_m": np.arange(3.0)})
+    rf.finish({"peak_MPa": 1.5})
+    assert complete_summary(rf.path) == {"peak_MPa": 1.5}
+    with h5py.File(rf.path) as f:
+        assert f.attrs["format"] == "jaxdem-labtest" and json.loads(f.attrs["test"]) == "x"
+        assert f["stages/b/closure_m"].shape == (3,)
+
+
+def test_cli_kinds_and_options_come_from_the_registry():
+    assert set(registry.names()) == {"uniaxial", "triaxial", "polyaxial", "biaxial", "brazilian", "direct-shear",
+                                     "joint-normal"}
+    for t in registry.TESTS.values():
+        assert set(t.options) <= set(TEST_OPTIONS) and callable(t.cli)
+    with pytest.raises(SystemExit) as e:
+        cli.main(["test", "--help"])
+    assert e.value.code == 0
+
+
+def test_options_a_test_does_not_take_are_refused_with_who_takes_them():
+    args = argparse.Namespace(**{d: o.default for d, o in TEST_OPTIONS.items()})
+    args.kind, args.particles = "uniaxial", None
+    registry.check_options("uniaxial", args)  # defaults only: fine
+    args.max_stress = 1.0
+    with pytest.raises(ValueError, match=r"a uniaxial test takes no --max-stress \(--max-stress works with joint-normal\)"):
+        registry.check_options("uniaxial", args)
+
+
+def test_record_interval_rule():
+    assert measure.record_interval(1e6, 200) == 2000
+    assert measure.record_interval(100, 200) == 10
+    assert measure.record_interval(0.01 / (1.0 * 1e-6), 200) == 50
+
+
+def test_end_criteria_on_synthetic_rows():
+    stage = Stage("s", None)
+    info: dict = {}
+    rows = [{"f": v, "broken_tensile": 0, "broken_shear": 0} for v in (0.5, 1.0, 1.005, 0.999, 1.0)]
+    out = [end_update(Hold("f", 1.0, 0.01, 3), info, stage, None, r)[0] for r in rows]
+    assert out == [False, False, False, True, True]
+    both = AnyOf((Reach("f", 2.0, "top"), Hold("f", 1.0, 0.01, 2, "held")))
+    info = {}
+    res = [end_update(both, info, stage, None, r) for r in rows[:3]]
+    assert [r[0] for r in res] == [False, False, True] and res[-1][2] == "held" and res[0][1] == 0.25
+
+    class Probe:
+        def load_strain(self, row, end):
+            return row["f"], row["e"]
+    info = {}
+    post = PostPeak(drop_to=0.8, strain_limit=1.0, min_peak_Pa=0.0)
+    seq = [(1.0, 0.1, 0), (2.0, 0.2, 1), (1.5, 0.3, 2)]
+    res = [end_update(post, info, stage, Probe(), {"f": f, "e": e, "broken_tensile": c, "broken_shear": 0})
+           for f, e, c in seq]
+    assert [r[0] for r in res] == [False, False, True] and res[-1][2] == "failure"
