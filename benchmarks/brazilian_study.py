@@ -25,9 +25,10 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxdem  # noqa: F401
-from jaxdem import genesis, io
+from jaxdem import genesis
 from jaxdem.grips import make_grips
-from jaxdem.lab.protocols import run_test
+from jaxdem.lab.samples import cached_sample
+from jaxdem.lab.registry import run_test
 from jaxdem.params import MicroParams
 from jaxdem.run import run
 from jaxdem.timestep import critical_timestep
@@ -125,7 +126,7 @@ def curves(n: int, seed: int, rate: float) -> Path:
 
     from jaxdem.lab.stages import PostPeak, post_peak_update
 
-    sample = io.cached_sample(n, seed)
+    sample = cached_sample(n, seed)
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
     for arc, kw, label in ((None, {"drop_to": 0.0, "strain_limit": 0.02}, "flat platens"),
                            (20.0, {}, "jaws, 2 alpha = 20 deg"), (60.0, {}, "jaws, 2 alpha = 60 deg (default)")):
@@ -169,7 +170,7 @@ def main():
         return
     for n in args.particles:
         for seed in args.seeds:
-            sample = io.cached_sample(n, seed)
+            sample = cached_sample(n, seed)
             if args.study == "tension":
                 _case({"test": "direct_tension", "particles": n, "seed": seed, "rate": args.rate},
                       lambda: direct_tension(sample, args.rate))

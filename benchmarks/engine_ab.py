@@ -62,12 +62,16 @@ def main() -> int:
     import jax
     import numpy as np
 
+    from jaxdem.bench import sample_from_packing
+    from jaxdem.lab.samples import cached_sample
+
+    # One sample for both revisions (to_state reads its fields only).
+    sample = sample_from_packing(a.packing) if a.packing else cached_sample(a.particles, 0)
     loops = {}
     for name in ("jaxdem_old", "jaxdem"):
         mod = lambda m: importlib.import_module(f"{name}.{m}")  # noqa: E731
-        bench, genesis, io, run, timestep = (mod(m) for m in ("bench", "genesis", "io", "run", "timestep"))
+        bench, genesis, run, timestep = (mod(m) for m in ("bench", "genesis", "run", "timestep"))
         params = mod("params").MicroParams()
-        sample = bench.sample_from_packing(a.packing) if a.packing else io.cached_sample(a.particles, 0)
         st = bench.uniaxial_platens(genesis.to_state(sample, params), 0.05)
         model = params.model(0.8 * timestep.critical_timestep(st, params.model(1.0)))
         loop = jax.jit(lambda s, m=model, r=run: r.simulate(s, m, 1, a.steps)[0])

@@ -64,14 +64,15 @@ def main():
     import jax.numpy as jnp
 
     jax.config.update("jax_enable_x64", True)
-    from jaxdem import genesis, io
+    from jaxdem import genesis
     from jaxdem.bench import uniaxial_platens
+    from jaxdem.lab.samples import cached_sample
     from jaxdem.params import MicroParams
     from jaxdem.run import simulate
     from jaxdem.timestep import critical_timestep
 
     params = MicroParams()
-    state = uniaxial_platens(genesis.to_state(io.cached_sample(a.particles, 0), params, jnp.float64), 0.05)
+    state = uniaxial_platens(genesis.to_state(cached_sample(a.particles, 0), params, jnp.float64), 0.05)
     model = params.model(0.8 * critical_timestep(state, params.model(1.0, jnp.float64)), jnp.float64)
     loop = jax.jit(lambda s: simulate(s, model, 1, a.steps)[0])
     state = jax.block_until_ready(loop(loop(state)))  # compiled, and past the first contacts

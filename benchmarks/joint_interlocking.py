@@ -1,6 +1,6 @@
 """Interlocking of a smooth joint without joint sides checking (JSC), and its cure.
 
-Direct shear of the jointed 50 x 50 mm cylinder (``jaxdem.lab.joint_tests``) at one
+Direct shear of the jointed 50 x 50 mm cylinder (``jaxdem.lab.direct_shear``) at one
 normal stress, to a shear displacement of ``--dmins`` x D_min, with JSC (every pair
 across the joint gets the joint law, also pairs that meet during shearing) and without
 (PFC without JSC: only pairs present at insertion keep the joint law; later pairs get
@@ -21,7 +21,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from jaxdem.lab import joint_tests as jt  # noqa: E402
+from jaxdem.lab import direct_shear, samples  # noqa: E402
 from jaxdem.params import MicroParams  # noqa: E402
 
 
@@ -30,7 +30,7 @@ def main(argv=None):
     ap.add_argument("--dmin", type=float, default=5.5, help="D_min of the sample, mm")
     ap.add_argument("--normal", type=float, default=1.0, help="normal stress, MPa")
     ap.add_argument("--dmins", type=float, default=3.2, help="shear displacement in D_min")
-    ap.add_argument("--rate", type=float, default=1e3 * jt.DEFAULT_SHEAR_RATE, help="shear velocity, mm/s")
+    ap.add_argument("--rate", type=float, default=1e3 * direct_shear.DEFAULT_SHEAR_RATE, help="shear velocity, mm/s")
     ap.add_argument("--grip-gap", type=float, default=1.5,
                     help="grips: particles farther than this x R_max from the joint (small: rigid halves)")
     ap.add_argument("--seed", type=int, default=0)
@@ -40,12 +40,12 @@ def main(argv=None):
     a = ap.parse_args(argv)
     out = Path(a.out)
     if not a.plot_only:
-        box = jt.cached_box(jt.SHEAR_SIZE_M, a.dmin / 1e3, a.seed)
-        cyl = jt.cylinder_sample(box, jt.SHEAR_SIZE_M[0])
+        box = samples.cached_box(samples.SHEAR_SIZE_M, a.dmin / 1e3, a.seed)
+        cyl = samples.cylinder_sample(box, samples.SHEAR_SIZE_M[0])
         d_min = 2 * float(np.min(cyl.radius))
         lines = []
         for jsc in (True, False):
-            r = jt.direct_shear(cyl, MicroParams(), a.normal, shear_displacement_m=a.dmins * d_min,
+            r = direct_shear.direct_shear(cyl, MicroParams(), a.normal, shear_displacement_m=a.dmins * d_min,
                                 shear_rate_m_per_s=a.rate / 1e3, joint_sides_checking=jsc, grip_gap=a.grip_gap,
                                 progress=True)
             sh = r.rows["shear"]

@@ -98,7 +98,7 @@ def main(argv=None) -> int:
         print(f"joint_systems: --particles must be >= 2, got {args.particles}", file=sys.stderr)
         return 2
     import jaxdem  # noqa: F401  (float64)
-    from jaxdem.io import cached_sample
+    from jaxdem.lab.samples import cached_sample
 
     sample = cached_sample(args.particles, args.seed)
     rows = [system_data(sample, label) for label in SYSTEMS]

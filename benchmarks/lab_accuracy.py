@@ -24,8 +24,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxdem  # noqa: E402,F401
-from jaxdem import io  # noqa: E402
-from jaxdem.lab.protocols import run_test  # noqa: E402
+from jaxdem.lab.samples import cached_sample  # noqa: E402
+from jaxdem.lab.registry import run_test  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent
 RESULTS = ROOT / "results"
@@ -70,7 +70,7 @@ def _uniaxial(sample, **kw):
 def rate(args):
     path = RESULTS / "rate.jsonl"
     n = args.particles[0]
-    sample = io.cached_sample(n, args.seeds[0])
+    sample = cached_sample(n, args.seeds[0])
     rows = [_case(path, {"particles": n, "seed": args.seeds[0], "strain_rate": r},
                   lambda r=r: _uniaxial(sample, strain_rate=r)) for r in args.rates]
     rows.sort(key=lambda r: r["strain_rate"])
@@ -104,7 +104,7 @@ def resolution(args):
     for n in args.particles:
         for seed in args.seeds:
             t0 = time.perf_counter()
-            sample = io.cached_sample(n, seed)
+            sample = cached_sample(n, seed)
             load_s = time.perf_counter() - t0
             for test in args.tests:
                 if test == "uniaxial":
@@ -278,7 +278,7 @@ def wall_time_fit(rows: list[dict]) -> dict | None:
 def numerics(args):
     path = RESULTS / "numerics.jsonl"
     n = args.particles[0]
-    sample = io.cached_sample(n, args.seeds[0])
+    sample = cached_sample(n, args.seeds[0])
     rows = []
     for dtype in ("float64", "float32"):
         for safety in args.safeties:

@@ -14,8 +14,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdem import genesis, io
+from jaxdem import genesis
 from jaxdem import walls as walls_mod
+from jaxdem.lab.samples import cached_sample
 from jaxdem.params import MicroParams
 from jaxdem.run import simulate_jit
 from jaxdem.sample import Sample
@@ -51,7 +52,7 @@ def bench(
     dt: float | None = None, platen_velocity: float = 0.05, seed: int = 0, record_every: int = 100,
 ) -> dict:
     dt_type = {"float64": jnp.float64, "float32": jnp.float32}[dtype]
-    sample = sample_from_packing(packing) if packing else io.cached_sample(n_particles, seed)
+    sample = sample_from_packing(packing) if packing else cached_sample(n_particles, seed)
     params = MicroParams()
     state = uniaxial_platens(genesis.to_state(sample, params, dt_type), platen_velocity)
     if dt is None:

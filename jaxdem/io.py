@@ -23,7 +23,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from jaxdem import __version__, genesis
+from jaxdem import __version__
 from jaxdem.sample import Sample
 
 SAMPLE_FORMAT = "jaxdem-sample"
@@ -79,20 +79,6 @@ def load_sample(path) -> Sample:
     b = s.bond_i.shape
     if s.bond_j.shape != b or s.bond_score.shape != b or (b[0] and (s.bond_i.min() < 0 or s.bond_j.max() >= n)):
         raise ValueError(f"{path}: bonds/i, bonds/j, bonds/score must have equal length and index particles 0..{n - 1}")
-    return s
-
-
-SAMPLE_CACHE = Path("results") / "samples"
-
-
-def cached_sample(n_particles: int, seed: int = 0, cache=SAMPLE_CACHE, verbose: bool = False) -> Sample:
-    """The bonded cube of ``n_particles`` (seed ``seed``) from the cache folder, made by
-    genesis and saved there on a miss: genesis is expensive, every test reuses it."""
-    path = Path(cache) / f"cube_N{n_particles}_seed{seed}.h5"
-    if path.is_file():
-        return load_sample(path)
-    s = genesis.generate(n_particles=n_particles, seed=seed, verbose=verbose)
-    save_sample(path, s)
     return s
 
 

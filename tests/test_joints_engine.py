@@ -32,7 +32,7 @@ import pytest
 import jaxdem  # noqa: F401  (enables float64)
 from criteria.joints import JointSet, parse_system
 from jaxdem import genesis, grips, io, joints, neighbours, walls as walls_mod
-from jaxdem.lab.protocols import run_test
+from jaxdem.lab.registry import run_test
 from jaxdem.params import MicroParams
 from jaxdem.run import grow_neighbours
 from jaxdem.state import make_particles

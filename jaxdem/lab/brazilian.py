@@ -16,7 +16,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdem.genesis import Sample
+from jaxdem.sample import Sample
 from jaxdem.grips import make_grips
 from jaxdem.lab import measure, plots
 from jaxdem.lab.compression import (DEFAULT_STRAIN_RATE, ROWS_PER_PERCENT, check_loading, cli_report, cli_sample,

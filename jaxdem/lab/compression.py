@@ -29,7 +29,7 @@ import numpy as np
 from criteria.fracture_tensor import fracture_tensor
 from criteria.joints import parse_system
 from jaxdem import genesis
-from jaxdem.genesis import Sample
+from jaxdem.sample import Sample
 from jaxdem.joints import as_joint_sets
 from jaxdem.lab import measure, plots
 from jaxdem.lab.results import LabResult, ResultFile, complete_summary

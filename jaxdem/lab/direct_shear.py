@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdem import genesis
-from jaxdem.genesis import Sample
+from jaxdem.sample import Sample
 from jaxdem.grips import make_grips
 from jaxdem.lab import measure, plots
 from jaxdem.lab.results import JointTestResult, ResultFile

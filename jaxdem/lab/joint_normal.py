@@ -18,8 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdem import genesis
-from jaxdem import joints as joints_mod
-from jaxdem.genesis import Sample
+from jaxdem.scene import install_joints
+from jaxdem.sample import Sample
 from jaxdem.lab import measure, plots
 from jaxdem.lab.direct_shear import check_positive, cli_cylinder
 from jaxdem.lab.results import JointTestResult, ResultFile
@@ -133,8 +133,8 @@ def joint_normal(
     # bond is removed (the physics of the intact cylinder), and both runs share one
     # compiled step (same pytree, same shapes).
     far = np.array([[0.0, 0.0, float(hi[2]) + 10.0 * float(hi[2] - lo[2])]])
-    intact, removed = joints_mod.install(genesis.to_state(sample, params, dtype),
-                                         (np.array([[0.0, 0.0, 1.0]]), far), checking=joint_sides_checking)
+    intact, removed = install_joints(genesis.to_state(sample, params, dtype),
+                                     (np.array([[0.0, 0.0, 1.0]]), far), checking=joint_sides_checking)
     if removed:
         raise RuntimeError(f"joint normal test: the far plane removed {removed} bonds (sample outside its box?)")
     dt = dt_safety * min(critical_timestep(s, params.model(1.0, dtype)) for s in (intact, jointed))

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from jaxdem.genesis import Sample
+from jaxdem.sample import Sample
 from jaxdem.lab import measure
 from jaxdem.lab.registry import run_test
 from jaxdem.lab.results import LabResult

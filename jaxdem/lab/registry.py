@@ -14,7 +14,7 @@ from typing import Callable
 
 import jax.numpy as jnp
 
-from jaxdem.genesis import Sample
+from jaxdem.sample import Sample
 from jaxdem.lab import brazilian, compression, direct_shear, joint_normal
 from jaxdem.lab.options import TEST_OPTIONS
 from jaxdem.lab.results import LabResult

@@ -18,7 +18,7 @@ import numpy as np
 
 from criteria.joints import JointSet
 from jaxdem import genesis
-from jaxdem.genesis import Sample
+from jaxdem.sample import Sample
 from jaxdem.io import load_sample, save_sample
 
 SAMPLE_CACHE = Path("results") / "samples"

@@ -29,7 +29,7 @@ import numpy as np
 from jaxdem import walls as walls_mod
 from jaxdem.lab.measure import homogeneous_strain
 from jaxdem.run import History, run
-from jaxdem.step import Model, SimState
+from jaxdem.state import Model, SimState
 
 
 class WallMode(enum.Enum):
