@@ -29,8 +29,8 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 YADE_SCRIPT = HERE / "yade_uniaxial.py"
 
-# Scene parameters shared by both codes (SPEC 6; material of the issue 3 benchmark).
-EDGE = 0.16  # m, cube edge (SPEC 6.5)
+# Scene parameters shared by both codes (docs/model.md §2-§8; the engine speed benchmark of docs/benchmarks.md).
+EDGE = 0.16  # m, cube edge (docs/model.md §8)
 RADIUS_RATIO = 1.66  # R_max / R_min
 YOUNG = 1.25e9  # Pa
 KN_KS = 2.5

@@ -1,4 +1,4 @@
-"""Pictures of the 12 joint systems of SPEC section 4, as the engine inserts them.
+"""Pictures of the 12 joint systems of docs/model.md §11, as the engine inserts them.
 
 Each system (030/15, 030/30, 030/45 and 030/a+075/b for a, b in 15, 30, 45; 3 joints per
 set, 42 mm apart, the middle one through the centre of the 160 mm cube) is put into a

@@ -58,7 +58,7 @@ def _lab(args) -> int:
     if quiet:
         print(json.dumps(summary))
     else:
-        print("\nmacro properties of the sample (lab mean in brackets, SPEC section 2):")
+        print("\nmacro properties of the sample (lab mean in brackets, docs/model.md §10):")
         lab = {"UCS_MPa": 5.78, "tensile_MPa": 1.23, "E_GPa": 1.07, "nu": 0.20, "cohesion_MPa": 1.9, "friction_deg": 24}
         for k, v in lab.items():
             print(f"  {k:14s} {props[k]:8.3f}  [{v}]")

@@ -1,4 +1,4 @@
-"""Sample genesis: PFC's bonded-particle recipe (SPEC 6.5), reproducible from a seed.
+"""Sample genesis: PFC's bonded-particle recipe (docs/model.md §8), reproducible from a seed.
 
 1. Radii uniform in [R_min, ratio R_min]; centres uniform at random in the box at about
    a quarter of the final radii (loose, few overlaps).

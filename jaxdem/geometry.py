@@ -15,7 +15,7 @@ Conventions (shared by all laws, see ``jaxdem.laws.base``):
 * Forces and moments returned by a law act on body j; body i gets the opposite.
 
 For a sphere-wall pair, body i is the wall (zero velocity except its own
-translation), ``r_min = R`` and ``length = R`` (SPEC 6.1: L = R for a wall).
+translation), ``r_min = R`` and ``length = R`` (docs/model.md §4: L = R for a wall).
 """
 from __future__ import annotations
 

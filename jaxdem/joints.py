@@ -1,4 +1,4 @@
-"""Joint sides checking (SPEC 6.3, JSC; Bahaaddini et al. 2013), as pure functions.
+"""Joint sides checking (docs/model.md §6, JSC; Bahaaddini et al. 2013), as pure functions.
 
 Joint geometry has one definition, ``criteria.joints`` (``JointSet``, ``joint_planes``);
 this module only turns it into planes for the engine and tells, for each pair, which
@@ -39,7 +39,7 @@ from jaxdem.laws import smooth_joint
 
 @pytree_dataclass
 class Joints:
-    """Joint planes inserted into a sample (SPEC 6.3), J planes, P pair slots.
+    """Joint planes inserted into a sample (docs/model.md §6), J planes, P pair slots.
 
     normals:  (J, 3)  unit normals of the planes (``jaxdem.joints.planes_for``)
     sides:    (N, J) int8 side of each plane of every particle, recorded at insertion

@@ -1,6 +1,6 @@
 """Micro-parameters of the bonded-particle model (SI units), defaults = the paper's calibration.
 
-SPEC section 2: E_c = Ebar_c = 1.25 GPa, k_r = kbar_r = 2.5, mu = 0.6, bond tensile
+docs/model.md §8: E_c = Ebar_c = 1.25 GPa, k_r = kbar_r = 2.5, mu = 0.6, bond tensile
 strength = cohesion ~ N(4.4 MPa, 1.1 MPa) per bond, lambda_bar = 1; modified smooth joint
 mu_J = 0.5, k_s^J = 1.0 GPa/m, k_n,min^J = 4.0 GPa/m, B^J = 31.0 1/mm. The ball density
 is not given by the paper; 2000 kg/m^3 is used (quasi-static results do not depend on it).
@@ -27,7 +27,7 @@ class MicroParams:
     radius_multiplier: lambda_bar; beta: moment contribution to edge stresses in [0, 1];
     friction_angle_bar_deg: bond friction angle phi_bar (deg); density: kg/m^3;
     damping: local damping alpha; wall_friction: mu of sphere-wall contacts.
-    joint_*: the (modified) smooth joint (SPEC 6.3): joint_friction mu_J; joint_k_n
+    joint_*: the (modified) smooth joint (docs/model.md §6): joint_friction mu_J; joint_k_n
     (k_n,min, Pa/m) and joint_k_s (Pa/m) per unit area; joint_B (1/m, 0 = plain smooth
     joint); joint_dilation_deg; joint_radius_multiplier lambda of the joint area.
     """

@@ -84,7 +84,7 @@ def install_joints(state: SimState, planes: tuple[jax.Array, jax.Array],
                    checking: bool = True) -> tuple[SimState, int]:
     """Insert joint planes into a ``SimState`` (host side, once, before loading).
 
-    Records each particle's side of each plane (SPEC 6.3: at insertion), removes the
+    Records each particle's side of each plane (docs/model.md §6: at insertion), removes the
     parallel bonds that cross a plane (PFC's genesis leaves them out), and gives every
     pair of the current neighbour list across a plane the joint law. ``checking``: joint
     sides checking for the rest of the run (see ``jaxdem.joints.Joints``).

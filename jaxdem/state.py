@@ -78,10 +78,10 @@ class Bonds:
 class Model:
     """Micro-parameters and numerics of a run (a pytree: differentiable leaves).
 
-    contact:      linear contact between spheres (SPEC 6.1)
+    contact:      linear contact between spheres (docs/model.md §4)
     wall_contact: linear contact between spheres and walls
-    bond:         linear parallel bond (SPEC 6.2)
-    joint:        (modified) smooth joint (SPEC 6.3), used where the state has joints
+    bond:         linear parallel bond (docs/model.md §5)
+    joint:        (modified) smooth joint (docs/model.md §6), used where the state has joints
     damping:      () local damping coefficient alpha (0.7 for quasi-static tests)
     dt:           () s timestep
     damping_smoothing: static kappa of ``integrate.local_damping`` (0: PFC's sign(v);

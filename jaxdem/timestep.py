@@ -1,4 +1,4 @@
-"""Critical timestep (SPEC 6.4) and density scaling.
+"""Critical timestep (docs/model.md §3) and density scaling.
 
 Per particle, dt_i = min(sqrt(m_i / k_i), sqrt(I_i / kr_i)) with k_i the summed
 translational stiffness of its touching contacts, joint contacts, bonds and walls, and

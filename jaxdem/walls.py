@@ -3,7 +3,7 @@
 Wall w in 0..5 is, in order, x-, x+, y-, y+, z-, z+ (axis = w // 2, side = w % 2).
 Its inward normal is +e_axis for the low wall and -e_axis for the high wall.
 Stresses are compressive positive: the summed normal contact force on the wall over
-the current face area (SPEC 6.4); strains from wall positions, compression positive.
+the current face area (docs/model.md §7); strains from wall positions, compression positive.
 """
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ class Walls:
     active:        (6,) bool  inactive walls exert no force (a free face)
     servo:         (6,) bool  velocity follows the servo law towards target_stress
     target_stress: (6,) Pa
-    gain:          ()         servo gain, below 1 (SPEC 6.4)
+    gain:          ()         servo gain, below 1 (docs/model.md §7)
     max_speed:     ()  m/s    servo velocity cap
     integral_gain: ()         servo integral gain kappa (0 = PFC's proportional servo)
     servo_integral:(6,) m/s   accumulated integral part of the outward servo speed
@@ -231,7 +231,7 @@ def advance(w: Walls, normal_force: jnp.ndarray, stiffness: jnp.ndarray, dt) -> 
     """Record wall forces, apply the servo law and move the walls by one step.
 
     normal_force (6,) N (compression positive), stiffness (6,) N/m.
-    Servo (SPEC 6.4): outward speed G (sigma - sigma_target), G = gain A / (k_wall dt),
+    Servo (docs/model.md §7): outward speed G (sigma - sigma_target), G = gain A / (k_wall dt),
     so one step corrects the stress error by the fraction ``gain``; capped at max_speed.
     A proportional servo lags a target by a constant error while the sample dilates at a
     steady rate (ramp input); an integral term, ``integral_gain`` x the proportional speed

@@ -1,4 +1,4 @@
-"""Joint lab tests (issue 5): direct shear and joint normal stiffness on jointed
+"""Joint lab tests: direct shear and joint normal stiffness on jointed
 cylinders, their fits and their CLI.
 
 References: Coulomb's law on the joint (at full slip the shear/normal force ratio is

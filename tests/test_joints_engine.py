@@ -1,4 +1,4 @@
-"""Joints in the engine (issue 5): the smooth-joint law through ``step``, grips, genesis
+"""Joints in the engine: the smooth-joint law through ``step``, grips, genesis
 and the lab tests, against closed forms and brute force.
 
 Law-level cases (two particles, the law's closed form, orientation, JSC functions) are in
@@ -312,7 +312,7 @@ def test_joint_history_survives_neighbour_rebuilds_and_capacity_growth():
 # ----------------------------------------------------------------------------- insertion
 
 def numpy_sides(pos, sets, lo, hi):
-    """(N, J) +-1 side of every plane from the SPEC 4 placement, in numpy."""
+    """(N, J) +-1 side of every plane from the docs/model.md §11 placement, in numpy."""
     centre = 0.5 * (np.asarray(lo) + np.asarray(hi))
     cols = []
     for js in sets:

@@ -7,7 +7,7 @@ from jaxdem.params import MicroParams, dump_toml, load_toml
 
 
 def test_joint_defaults_are_the_papers_modified_smooth_joint():
-    # SPEC section 2: mu_J = 0.5, k_s = 1.0 GPa/m, k_n,min = 4.0 GPa/m, B = 31.0 1/mm.
+    # docs/model.md §10: mu_J = 0.5, k_s = 1.0 GPa/m, k_n,min = 4.0 GPa/m, B = 31.0 1/mm.
     j = MicroParams().model(1e-6).joint
     assert float(j.friction) == 0.5
     assert float(j.k_s) == 1.0e9 and float(j.k_n) == 4.0e9

@@ -1,4 +1,4 @@
-"""Compression tests on a bonded cube (SPEC section 3), each a short list of loading stages.
+"""Compression tests on a bonded cube (docs/model.md §9), each a short list of loading stages.
 
     uniaxial:   axial loading, lateral faces free
     triaxial:   isotropic sigma_3; axial loading with the lateral faces servo-held at sigma_3
@@ -206,7 +206,7 @@ def run(
     box (persistent joints, smooth-joint law with ``params.joint_*``; see
     ``genesis.to_state``); the summary then adds ``joints``, ``bonds_removed`` and the
     fracture tensor components ``F11``, ``F22``, ``F33`` (sigma_1 = z, sigma_2 = y,
-    sigma_3 = x; SPEC section 4).
+    sigma_3 = x; docs/model.md §11).
     """
     sigma2_MPa = sigma3_MPa if sigma2_MPa is None else sigma2_MPa
     s3, s2 = sigma3_MPa * 1e6, sigma2_MPa * 1e6

@@ -1,4 +1,4 @@
-"""Direct shear of a jointed cylinder at constant normal stress (SPEC 6.3, issue 5).
+"""Direct shear of a jointed cylinder at constant normal stress (docs/model.md §6, §9).
 
 Sample: a bonded box (``samples.cached_box``, ``samples.SHEAR_SIZE_M``) cut into a
 cylinder of axis z (``samples.cylinder_sample``), with one horizontal persistent joint

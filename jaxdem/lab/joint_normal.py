@@ -1,4 +1,4 @@
-"""The joint normal stiffness test (SPEC 6.3, issue 5).
+"""The joint normal stiffness test (docs/model.md §6, §9).
 
 A cylinder (``samples.cylinder_sample`` of a ``samples.NORMAL_SIZE_M`` box) between z
 platens closing at a strain rate, lateral faces free; run intact and jointed (the

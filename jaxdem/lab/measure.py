@@ -109,7 +109,7 @@ def poisson_ratio(axial: np.ndarray, lateral: np.ndarray, stress: np.ndarray, lo
 
 
 def mohr_coulomb_fit(sigma3, sigma1) -> dict:
-    """Fit sigma_1 = C0 + q sigma_3 (least squares; SPEC section 3) and return
+    """Fit sigma_1 = C0 + q sigma_3 (least squares; docs/model.md §9) and return
     C0, q, friction angle phi (deg) and cohesion c = C0 (1 - sin phi) / (2 cos phi), in the
     units of the input stresses."""
     s3 = np.asarray(sigma3, float)

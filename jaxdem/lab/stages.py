@@ -1,7 +1,7 @@
 """Loading stages and the one stage runner: a lab test is a short script of stages.
 
 A stage sets each axis's pair of walls to one mode — FREE (inactive: a free face),
-SERVO (held at a target stress, SPEC 6.4) or VELOCITY (closing at a strain rate) — or
+SERVO (held at a target stress, docs/model.md §7) or VELOCITY (closing at a strain rate) — or
 leaves the walls as they are (``modes=None``: grips carry the load), and runs the engine
 in chunks until its end criterion holds. Between chunks the host records a row of the
 test history with the stage's probe (``WallRows``: stresses, strains from walls and from

@@ -1,4 +1,4 @@
-"""Linear contact law (SPEC 6.1; PFC "linear", YADE FrictPhys): every touching pair.
+"""Linear contact law (docs/model.md §4; PFC "linear", YADE FrictPhys): every touching pair.
 
 Normal force, compression positive, no tension: F_n = max(0, k_n * overlap), acting
 along +normal on body j (it pushes j away from i). Incremental shear force

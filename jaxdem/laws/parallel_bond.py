@@ -1,4 +1,4 @@
-"""Linear parallel bond (SPEC 6.2; Potyondy and Cundall 2004, PFC 5+ "linearpbond").
+"""Linear parallel bond (docs/model.md §5; Potyondy and Cundall 2004, PFC 5+ "linearpbond").
 
 A bond of radius R_bar = lambda_bar r_min between the two spheres of a pair, acting in
 parallel with the linear contact until it breaks. Cross-section A_bar = pi R_bar^2,

@@ -1,4 +1,4 @@
-"""Smooth joint and modified smooth joint (SPEC 6.3; Pierce et al. 2007, PFC "smoothjoint";
+"""Smooth joint and modified smooth joint (docs/model.md §6; Pierce et al. 2007, PFC "smoothjoint";
 Mehranpour and Kulatilake 2017, Eq. 2).
 
 Replaces the rock model on a pair whose spheres lie on opposite sides of a joint plane.
@@ -67,7 +67,7 @@ _MAX_EXPONENT = 60.0
 @pytree_dataclass
 class Params:
     """Smooth-joint parameters (scalars or arrays broadcastable to (P,)); defaults are the
-    paper's modified smooth joint (SPEC section 2).
+    paper's modified smooth joint (docs/model.md §8).
 
     k_n:               Pa/m  normal stiffness per unit area (k_n,min of the modified law)
     k_s:               Pa/m  shear stiffness per unit area
