@@ -14,7 +14,7 @@ from jaxdem import cli
 from jaxdem.lab import measure, registry
 from jaxdem.lab.options import TEST_OPTIONS
 from jaxdem.lab.results import ResultFile, complete_summary
-from jaxdem.lab.stages import AnyOf, Hold, PostPeak, Reach, Stage, end_update
+from jaxdem.lab.stages import AnyOf, Hold, PostPeak, Progress, Reach, Stage, end_update
 
 
 def test_result_file_buffers_rows_and_writes_them_in_chunks(tmp_path):
@@ -82,3 +82,16 @@ def test_end_criteria_on_synthetic_rows():
     res = [end_update(post, info, stage, Probe(), {"f": f, "e": e, "broken_tensile": c, "broken_shear": 0})
            for f, e, c in seq]
     assert [r[0] for r in res] == [False, False, True] and res[-1][2] == "failure"
+
+
+def test_progress_bar_names_the_stage_and_is_silent_when_disabled(capsys):
+    off = Progress(False)
+    off.update("axial", 100, 0.5)
+    off.close()
+    assert capsys.readouterr().err == ""
+    on = Progress(True)
+    on.update("isotropic", 10, None)
+    on.update("axial", 2000, 0.5)
+    on.close()
+    err = capsys.readouterr().err
+    assert "isotropic" in err and "axial" in err and "50%" in err and "2000 steps" in err

@@ -25,6 +25,7 @@ from typing import Any
 
 import jax.numpy as jnp
 import numpy as np
+from tqdm import tqdm
 
 from jaxdem import walls as walls_mod
 from jaxdem.lab.measure import homogeneous_strain
@@ -146,36 +147,34 @@ def axis_stress(wall_stress: np.ndarray) -> np.ndarray:
 
 
 class Progress:
-    """One-line progress on stderr: stage, steps, steps/s, estimated time left (a line
-    per 10 s when stderr is not a terminal). Disabled: silent."""
+    """A progress bar per stage on stderr (tqdm): stage, fraction done, elapsed and
+    estimated time left, steps and steps/s (at most a line per 10 s when stderr is not a
+    terminal). Disabled: silent. ``update`` takes the fraction of the stage done (None:
+    unknown)."""
 
     def __init__(self, enabled: bool, total_hint: int = 0):
         self.enabled = bool(enabled)
-        self.t0 = time.perf_counter()
-        self.total = total_hint
-        self.tty = sys.stderr.isatty()
-        self.last = -1e9
         self.stage = None
+        self.bar = None
 
     def update(self, stage: str, steps: int, fraction: float | None):
         if not self.enabled:
             return
-        now = time.perf_counter()
         if stage != self.stage:  # rates and estimates per stage
-            self.stage, self.t0 = stage, now - 1e-9
-        if now - self.last < (0.2 if self.tty else 10.0):
-            return
-        self.last = now
-        el = now - self.t0
-        rate = steps / el if el > 0.5 else float("nan")
-        eta = f", ~{el * (1 - fraction) / fraction:.0f} s left" if fraction and fraction > 0.01 else ""
-        end = "" if self.tty else "\n"
-        lead = "\r" if self.tty else ""
-        print(f"{lead}{stage}: {steps} steps, {rate:.0f} steps/s{eta}   ", end=end, file=sys.stderr, flush=True)
+            self.close()
+            self.stage, self.t0 = stage, time.perf_counter()
+            self.bar = tqdm(total=1.0, desc=stage, file=sys.stderr, mininterval=0.2 if sys.stderr.isatty() else 10.0,
+                            bar_format="{desc}: {percentage:3.0f}%|{bar:20}| {elapsed}<{remaining}{postfix}")
+        el = time.perf_counter() - self.t0
+        rate = f"{steps / el:.0f}" if el > 0.5 else "-"
+        self.bar.set_postfix_str(f"{steps} steps, {rate} steps/s", refresh=False)
+        done = min(max(float(fraction), 0.0), 1.0) if fraction else 0.0
+        self.bar.update(done - self.bar.n)
 
     def close(self):
-        if self.enabled and self.tty:
-            print(file=sys.stderr)
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
 
 
 @dataclass
