@@ -143,7 +143,7 @@ def direct_shear(
     grip (the load cell: what crosses the joint) is within 1 % of it for 3 rows. Stage
     "shear": the upper grip moves at ``shear_rate_m_per_s`` in x until the shear
     displacement reaches ``shear_displacement_m`` (default 3 D_min, D_min = twice the
-    smallest radius). ``joint_sides_checking``: see ``jaxdem.step.Joints``. Rows (SI):
+    smallest radius). ``joint_sides_checking``: see ``jaxdem.joints.Joints``. Rows (SI):
     shear and normal displacement (m), shear and normal stress (Pa, nominal area), forces
     (N). Summary: peak and residual shear stress (MPa; residual = mean over the last 20 %
     of the displacement), secant shear stiffness at 50 % of the peak (GPa/m), dilation (mm).
