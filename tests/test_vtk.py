@@ -73,15 +73,24 @@ def test_particles_read_back_equal_the_state(state, tmp_path):
     p = state.particles
     n = np.asarray(p.pos).shape[0]
     temp = np.linspace(0.0, 1.0, n)
-    path = vtk.write_particles(tmp_path / "a", state, fields={"temperature": temp, "flag": np.arange(n) % 2 == 0})
+    fields = {"temperature": temp, "flag": np.arange(n) % 2 == 0, "cluster": np.arange(n, dtype=np.int32) // 7}
+    path = vtk.write_particles(tmp_path / "a", state, fields=fields)
     assert path == tmp_path / "a.vtu" and path.is_file()
     r = read_vtu(path)
+    assert r["points"].dtype == np.float64  # positions exact; fields float32 by default
     np.testing.assert_array_equal(r["points"], np.asarray(p.pos))
-    np.testing.assert_array_equal(r["point"]["radius"], np.asarray(p.radius))
-    np.testing.assert_array_equal(r["point"]["velocity"], np.asarray(p.vel))
-    np.testing.assert_array_equal(r["point"]["angular_velocity"], np.asarray(p.omega))
-    np.testing.assert_array_equal(r["point"]["temperature"], temp)
+    f32 = lambda a: np.asarray(a).astype(np.float32)  # noqa: E731
+    for name, a in (("radius", p.radius), ("velocity", p.vel), ("angular_velocity", p.omega), ("temperature", temp)):
+        assert r["point"][name].dtype == np.float32, name
+        np.testing.assert_array_equal(r["point"][name], f32(a))
     np.testing.assert_array_equal(r["point"]["flag"], np.arange(n) % 2 == 0)
+    assert r["point"]["cluster"].dtype == np.int32
+    np.testing.assert_array_equal(r["point"]["cluster"], np.arange(n) // 7)
+    # field_dtype=None keeps the state's precision.
+    r = read_vtu(vtk.write_particles(tmp_path / "exact", state, fields=fields, field_dtype=None))
+    for name, a in (("radius", p.radius), ("velocity", p.vel), ("angular_velocity", p.omega), ("temperature", temp)):
+        assert r["point"][name].dtype == np.float64, name
+        np.testing.assert_array_equal(r["point"][name], np.asarray(a))
     np.testing.assert_array_equal(r["connectivity"], np.arange(n))
     np.testing.assert_array_equal(r["offsets"], np.arange(1, n + 1))
     assert np.all(r["types"] == 1)  # VTK_VERTEX
@@ -98,8 +107,12 @@ def test_bonds_read_back_equal_the_state(state, tmp_path):
     np.testing.assert_array_equal(r["offsets"], 2 * np.arange(1, bi.size + 1))
     assert np.all(r["types"] == 3)  # VTK_LINE
     c = r["cell"]
-    np.testing.assert_array_equal(c["intact"], b.history.intact)
+    np.testing.assert_array_equal(c["intact"], b.history.intact)  # 0 and 1: exact in float32
     np.testing.assert_array_equal(c["break_mode"], b.history.break_mode)
+    assert c["break_mode"].dtype == np.int8 and set(np.unique(c["break_mode"])) == {0, 1, 2}
+    np.testing.assert_array_equal(c["normal_force"], b.history.normal_force.astype(np.float32))
+    np.testing.assert_array_equal(c["shear_force"], b.history.shear_force.astype(np.float32))
+    c = read_vtu(vtk.write_bonds(tmp_path / "exact", state, field_dtype=None))["cell"]
     np.testing.assert_array_equal(c["normal_force"], b.history.normal_force)
     np.testing.assert_array_equal(c["shear_force"], b.history.shear_force)
 
@@ -112,7 +125,7 @@ def test_a_fresh_state_and_no_bonds(tmp_path):
         r = read_vtu(fp)
         np.testing.assert_array_equal(r["points"], np.asarray(st.particles.pos))
         np.testing.assert_array_equal(r["point"]["velocity"], 0.0)
-        np.testing.assert_array_equal(r["point"]["radius"], np.asarray(st.particles.radius))
+        np.testing.assert_array_equal(r["point"]["radius"], np.asarray(st.particles.radius, np.float32))
         rb = read_vtu(fb)
         assert rb["types"].size == 0 and rb["cell"]["intact"].size == 0 and rb["cell"]["break_mode"].size == 0
 
@@ -122,6 +135,12 @@ def test_bad_fields(state, tmp_path):
         vtk.write_particles(tmp_path / "a", state, fields={"x": np.zeros(7)})
     with pytest.raises(ValueError, match="would replace the particles' own 'radius'"):
         vtk.write_particles(tmp_path / "a", state, fields={"radius": np.zeros(300)})
+    with pytest.raises(ValueError, match="neither a number nor a bool"):
+        vtk.write_particles(tmp_path / "a", state, fields={"s": np.array(["x"] * 300)})
+    bad = SimpleNamespace(particles=state.particles, bonds=SimpleNamespace(**{**vars(state.bonds), "j": state.bonds.j + 300}))
+    with pytest.raises(ValueError, match=r"bond indices must lie in 0..299"):
+        vtk.write_bonds(tmp_path / "b", bad)
+    assert not list(tmp_path.iterdir())  # nothing written, no temporary files left
 
 
 def _pvd(path):
