@@ -9,6 +9,11 @@ import json
 import math
 import sys
 
+from criteria import data as cdata
+from criteria import fit, intact, rockmass
+from criteria.fracture_tensor import fracture_tensor, principal_components
+from criteria.joints import JointSet, parse_orientation
+
 __all__ = ["main"]
 
 ROCKMASS = ("eq10", "eq11", "eq13", "eq14", "he2016", "kulatilake2006")
@@ -54,6 +59,8 @@ def _parser() -> argparse.ArgumentParser:
         f.add_argument("--criterion", required=True, choices=choices)
         f.add_argument("--method", choices=("gd", "grid", "both"), default="gd" if name == "intact-fit" else "both")
         f.add_argument("--starts", type=_positive(int), default=8, help="gradient-descent starting points")
+        f.add_argument("--grid-points", type=_positive(int), default=None,
+                       help="grid-search combinations (default 40,000 for intact-fit, 1,000,000 for fit)")
         f.add_argument("--seed", type=int, default=0)
         f.add_argument("--json", action="store_true")
     d = sub.add_parser("demo", help="synthetic database for the paper's 12 joint systems, fitted")
@@ -64,9 +71,6 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _tensor(a) -> int:
-    from criteria.fracture_tensor import fracture_tensor, principal_components
-    from criteria.joints import JointSet, parse_orientation
-
     radius = None if a.radius is None else a.radius / 1e3
     sets = []
     for text in a.set:
@@ -91,13 +95,11 @@ def _tensor(a) -> int:
 
 
 def _fit(a, intact_fit: bool) -> int:
-    from criteria import data as cdata
-    from criteria import fit, intact, rockmass
-
     data = cdata.load(a.data, intact=intact_fit)
     c = (intact.CRITERIA if intact_fit else rockmass.CRITERIA)[a.criterion]
     # Grid sizes: implicit intact criteria cost ~100 evaluations per point, so their grids are smaller.
     points, refine = (40_000, 3) if intact_fit else (1_000_000, 2)
+    points = a.grid_points or points
     out = {}
     if a.method in ("gd", "both"):
         out["gd"] = fit.fit_gd(c, data, starts=a.starts, seed=a.seed)
@@ -137,7 +139,7 @@ def main(argv=None) -> int:
         if a.command == "demo":
             if not (0 <= a.noise < 1):
                 raise ValueError(f"--noise {a.noise:g} must be in [0, 1)")
-            from criteria import demo
+            from criteria import demo  # imports matplotlib (plots): only for the demo
 
             demo.run(a.out, noise=a.noise, seed=a.seed)
             return 0

@@ -12,6 +12,7 @@ import dataclasses
 import os
 from typing import Sequence
 
+import h5py
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -157,8 +158,6 @@ def _load_csv(path: str, required) -> StrengthData:
 
 
 def _load_hdf5(path: str, required) -> StrengthData:
-    import h5py
-
     try:
         fh = h5py.File(path, "r")
     except OSError as e:
@@ -218,8 +217,6 @@ def save(data: StrengthData, path: str | os.PathLike) -> None:
                 row = [repr(float(cols[c][i])) for c in COLUMNS]
                 w.writerow(row + ([data.system[i]] if data.system else []))
     elif ext in (".h5", ".hdf5"):
-        import h5py
-
         with h5py.File(path, "w") as fh:
             for c in COLUMNS:
                 fh[c] = cols[c]

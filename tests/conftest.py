@@ -1,19 +1,66 @@
-"""Suite-wide fixtures.
+"""Suite-wide fixtures: JAX's compiled programs kept while memory mappings allow it.
 
 Every XLA CPU executable keeps its machine code in memory mappings of the process; the
 whole suite compiles a few thousand programs in one process, and past the kernel's
 ``vm.max_map_count`` (65,530 by default) the next compilation crashes with a segmentation
-fault. Clearing JAX's caches after each test module releases the executables of the
-modules before (measured: the map count stays bounded instead of growing past the limit).
+fault. Clearing JAX's caches releases the executables compiled so far (measured: the map
+count falls back instead of growing past the limit), but every module after a clear
+compiles again the programs it shares with the modules before it (the same fits, the same
+engine steps): clearing after every module cost minutes.
+
+So the caches are cleared only when the process's map count (lines of /proc/self/maps),
+read after each test, passes ``MAP_LIMIT``, well below the kernel's limit: the largest
+growth during one test is far smaller than the headroom left. The end of the run prints
+the largest count seen and the number of clears (``JAXDEM_TEST_MAP_LOG=path`` also writes
+them to a file); ``JAXDEM_TEST_MAP_LIMIT`` changes the threshold.
 """
 import gc
+import os
 
 import jax
 import pytest
 
+MAP_LIMIT = int(os.environ.get("JAXDEM_TEST_MAP_LIMIT", "30000"))
+_TRACE = os.environ.get("JAXDEM_TEST_MAP_TRACE")  # a file: one line "count nodeid" per test
+_stats = {"max_maps": 0, "clears": 0, "max_test": ""}
+
+
+def _map_count() -> int:
+    try:
+        with open("/proc/self/maps", "rb") as f:
+            return f.read().count(b"\n")
+    except OSError:  # not Linux: no count, the caches are cleared after every module instead
+        return -1
+
+
+@pytest.fixture(autouse=True)
+def _release_compiled_programs_past_the_map_limit(request):
+    yield
+    n = _map_count()
+    if _TRACE:
+        with open(_TRACE, "a") as f:
+            f.write(f"{n} {request.node.nodeid}\n")
+    if n > _stats["max_maps"]:
+        _stats["max_maps"], _stats["max_test"] = n, request.node.nodeid
+    if n > MAP_LIMIT:
+        jax.clear_caches()
+        gc.collect()
+        _stats["clears"] += 1
+
 
 @pytest.fixture(autouse=True, scope="module")
-def _release_compiled_programs():
+def _release_compiled_programs_without_a_count():
     yield
-    jax.clear_caches()
-    gc.collect()
+    if _map_count() < 0:
+        jax.clear_caches()
+        gc.collect()
+
+
+def pytest_terminal_summary(terminalreporter):
+    line = (f"memory maps: at most {_stats['max_maps']} (after {_stats['max_test']}); "
+            f"JAX caches cleared {_stats['clears']} times past {MAP_LIMIT}")
+    terminalreporter.write_line(line)
+    path = os.environ.get("JAXDEM_TEST_MAP_LOG")
+    if path:
+        with open(path, "a") as f:
+            f.write(line + "\n")

@@ -57,12 +57,16 @@ def test_tensor_options_and_text_output(capsys):
 
 
 def test_fit_json_both(files, capsys):
-    code, out, _ = _run(["fit", str(files / "jointed.h5"), "--criterion", "eq14", "--method", "both", "--json"], capsys)
+    # 10^5 grid points instead of the default 10^6: two refinements make the cell far finer than the
+    # 1e-6 agreement in R^2 needs either way (test_criteria_fit::test_gradient_descent_and_grid_search_agree).
+    code, out, _ = _run(["fit", str(files / "jointed.h5"), "--criterion", "eq14", "--method", "both", "--json",
+                         "--grid-points", "100000"], capsys)
     assert code == 0
     obj = json.loads(out)
     for k in ("gd", "grid"):
         assert obj[k]["criterion"] == "eq14" and obj[k]["method"] == k and obj[k]["m"] == 2
         assert set(obj[k]["params"]) == {"a", "b"} and obj[k]["r2"] > 0.9 and obj[k]["rmse_MPa"] > 0
+    assert obj["grid"]["grid_points"] == 316**2
     assert abs(obj["difference"]["r2"]) < 1e-6
 
 
@@ -92,6 +96,7 @@ BAD = [
     (["fit", "{d}/jointed.csv", "--criterion", "eq99"], "invalid choice: 'eq99'"),
     (["fit", "{d}/jointed.csv", "--criterion", "eq13", "--method", "sgd"], "invalid choice: 'sgd'"),
     (["fit", "{d}/jointed.csv", "--criterion", "eq13", "--starts", "0"], "--starts: '0' must be > 0"),
+    (["fit", "{d}/jointed.csv", "--criterion", "eq13", "--grid-points", "1e5"], "--grid-points: '1e5' is not a whole number"),
     (["fit", "{d}/bad_row.csv", "--criterion", "eq13"], "bad_row.csv: row 3, column sigma2_MPa"),
     (["fit", "{d}/few.csv", "--criterion", "eq13"], "too few to fit 3 coefficients"),
     (["fit", "{d}/stresses_only.csv", "--criterion", "eq13"], "missing column sigma_I_MPa"),
@@ -111,9 +116,11 @@ def test_bad_input_exits_2_with_one_line(files, capsys, argv, message):
     assert "Traceback" not in err and out == ""
 
 
-@pytest.mark.parametrize("argv", [["tensor", "--set", "030/95"], ["fit", "{d}/bad_row.csv", "--criterion", "eq13"]])
-def test_bad_input_through_python_m(files, argv):
-    argv = [a.format(d=files) for a in argv]
+def test_bad_input_through_python_m(files):
+    # One real process: ``python -m criteria`` exits 2 with one line, no traceback (the other bad
+    # inputs are the same main() called in-process above).
+    argv = ["fit", str(files / "bad_row.csv"), "--criterion", "eq13"]
     p = subprocess.run([sys.executable, "-m", "criteria", *argv], capture_output=True, text=True, cwd=ROOT)
     assert p.returncode == 2 and p.stdout == ""
     assert p.stderr.count("\n") == 1 and p.stderr.startswith("criteria: error: ") and "Traceback" not in p.stderr
+    assert "bad_row.csv: row 3, column sigma2_MPa" in p.stderr

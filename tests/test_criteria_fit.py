@@ -118,8 +118,9 @@ def test_synthetic_recovery_eq13_by_gd_and_grid(db13):
     gd = fit.fit_gd(c, db13)
     _tolerance_check(gd, TRUE13)
     assert gd.r2 > 0.99 and gd.convergence.summary()["converged"]
-    # The paper's global grid (100^3 = 10^6 combinations); tolerance adds half a grid cell.
-    grid = fit.fit_grid(c, db13)
+    # A global grid of 10^5 combinations (46^3; the paper's is 100^3 = 10^6, the same check at a
+    # tenth of the cost); the tolerance adds half a grid cell, taken from the grid's own axes.
+    grid = fit.fit_grid(c, db13, points=100_000)
     cell = np.array([a[1] - a[0] for a in grid.grid_axes])
     _tolerance_check(grid, TRUE13, extra=0.5 * cell)
 
@@ -128,7 +129,7 @@ def test_synthetic_recovery_eq14_by_gd_and_grid(db14):
     c = rockmass.CRITERIA["eq14"]
     gd = fit.fit_gd(c, db14)
     _tolerance_check(gd, TRUE14)
-    grid = fit.fit_grid(c, db14)
+    grid = fit.fit_grid(c, db14, points=100_000)  # 316^2; tolerance from its cells as above
     cell = np.array([a[1] - a[0] for a in grid.grid_axes])
     _tolerance_check(grid, TRUE14, extra=0.5 * cell)
 
