@@ -9,6 +9,7 @@ Angles in radians here; stresses in Pa.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import NamedTuple
 
@@ -69,6 +70,30 @@ def strength_map(F, criterion, theta, sigma_2, sigma_3, sigma_c, sigma_I, n_tren
     return np.asarray(trend), np.asarray(plunge), np.asarray(s)
 
 
+@functools.lru_cache(maxsize=32)
+def _weakest_runner(criterion: Criterion, steps: int, learning_rate: float):
+    """Adam on the normalised strength from each start, all starts at once: one compiled program
+    per (criterion, steps, learning rate), the tensor, coefficients and stresses its arguments."""
+    opt = optax.adam(learning_rate)
+
+    def run(x, values):
+        F, theta, sigma_2, sigma_3, sigma_c, sigma_I = values
+
+        def f(x):
+            return strength(F, criterion, theta, sigma_2, sigma_3, sigma_c, sigma_I, x[0], x[1], x[2]) / sigma_I
+
+        def body(c, _):
+            x, st = c
+            g = jax.grad(f)(x)
+            u, st = opt.update(g, st, x)
+            return (optax.apply_updates(x, u), st), None
+
+        (x, _), _ = jax.lax.scan(body, (x, opt.init(x)), None, length=steps)
+        return x, f(x)
+
+    return jax.jit(jax.vmap(run, in_axes=(0, None)))
+
+
 @dataclasses.dataclass(frozen=True)
 class Weakest:
     """The weakest loading direction (radians; lower hemisphere) and its strength sigma_J (Pa)."""
@@ -90,23 +115,8 @@ def weakest_direction(F, criterion: Criterion, theta, sigma_2, sigma_3, sigma_c,
     coarse = np.asarray(strength(*args, T, P, S)).ravel()
     order = np.argsort(coarse)[:starts]
     x0 = jnp.stack([T.ravel()[order], P.ravel()[order], S.ravel()[order]], -1)
-
-    def f(x):
-        return strength(*args, x[0], x[1], x[2]) / sigma_I
-
-    opt = optax.adam(learning_rate)
-
-    def run(x):
-        def body(c, _):
-            x, st = c
-            g = jax.grad(f)(x)
-            u, st = opt.update(g, st, x)
-            return (optax.apply_updates(x, u), st), None
-
-        (x, _), _ = jax.lax.scan(body, (x, opt.init(x)), None, length=steps)
-        return x, f(x)
-
-    xs, vals = jax.jit(jax.vmap(run))(x0)
+    values = tuple(jnp.asarray(v, dtype=float) for v in (F, theta, sigma_2, sigma_3, sigma_c, sigma_I))
+    xs, vals = _weakest_runner(criterion, int(steps), float(learning_rate))(x0, values)
     b = int(np.argmin(np.asarray(vals)))
     frame = np.asarray(loading_frame(*xs[b]))
     e1 = frame[0] if frame[0][2] <= 0 else -frame[0]  # lower hemisphere

@@ -16,6 +16,8 @@ them to a file); ``JAXDEM_TEST_MAP_LIMIT`` changes the threshold.
 """
 import gc
 import os
+import shutil
+import tempfile
 
 import jax
 import pytest
@@ -23,6 +25,28 @@ import pytest
 MAP_LIMIT = int(os.environ.get("JAXDEM_TEST_MAP_LIMIT", "30000"))
 _TRACE = os.environ.get("JAXDEM_TEST_MAP_TRACE")  # a file: one line "count nodeid" per test
 _stats = {"max_maps": 0, "clears": 0, "max_test": ""}
+
+
+_xla_cache = {"dir": None, "own": False}
+
+
+def pytest_configure(config):
+    """JAXDEM_TEST_XLA_CACHE=on (a fresh folder for this run, removed at the end) or a folder path
+    (kept: later runs reload from it) turns on JAX's persistent compilation cache."""
+    d = os.environ.get("JAXDEM_TEST_XLA_CACHE", "off")
+    if d == "off":
+        return
+    if d == "on":
+        d, _xla_cache["own"] = tempfile.mkdtemp(prefix="jaxdem-xla-cache-"), True
+    _xla_cache["dir"] = d
+    jax.config.update("jax_compilation_cache_dir", d)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+
+
+def pytest_unconfigure(config):
+    if _xla_cache["own"]:
+        shutil.rmtree(_xla_cache["dir"], ignore_errors=True)
 
 
 def _map_count() -> int:
