@@ -30,9 +30,29 @@ _stats = {"max_maps": 0, "clears": 0, "max_test": ""}
 _xla_cache = {"dir": None, "own": False}
 
 
+class _WorkerMaps:
+    """Under pytest-xdist: each worker process counts its own maps; the controller gathers them."""
+
+    @pytest.hookimpl(optionalhook=True)
+    def pytest_testnodedown(self, node, error):
+        w = getattr(node, "workeroutput", {}).get("jaxdem_maps")
+        if w:
+            if w["max_maps"] > _stats["max_maps"]:
+                _stats["max_maps"], _stats["max_test"] = w["max_maps"], w["max_test"]
+            _stats["clears"] += w["clears"]
+
+
+def pytest_sessionfinish(session):
+    out = getattr(session.config, "workeroutput", None)
+    if out is not None:
+        out["jaxdem_maps"] = dict(_stats)
+
+
 def pytest_configure(config):
     """JAXDEM_TEST_XLA_CACHE=on (a fresh folder for this run, removed at the end) or a folder path
     (kept: later runs reload from it) turns on JAX's persistent compilation cache."""
+    if not hasattr(config, "workerinput"):
+        config.pluginmanager.register(_WorkerMaps(), "jaxdem-worker-maps")
     d = os.environ.get("JAXDEM_TEST_XLA_CACHE", "off")
     if d == "off":
         return
