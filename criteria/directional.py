@@ -2,7 +2,7 @@
 
 The paper describes this only in words. A loading direction is the trend (azimuth of
 sigma_1, clockwise from north) and plunge (below horizontal) of sigma_1; psi turns
-sigma_2 about sigma_1 (psi = 0: sigma_2 horizontal). The lab frame of SPEC section 3
+sigma_2 about sigma_1 (psi = 0: sigma_2 horizontal). The lab frame of docs/model.md §1
 (sigma_1 along z, sigma_2 along y, sigma_3 along x) is trend 0, plunge 90 deg, psi 90 deg.
 Angles in radians here; stresses in Pa.
 """

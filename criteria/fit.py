@@ -1,7 +1,7 @@
 """Fitting criteria to strength data: gradient descent (optax) and the paper's grid search.
 
 Both minimise the sum of squared errors of sigma_1 (Pa). Goodness of fit is the adjusted
-R^2 of SPEC section 5 (n data, m coefficients):
+R^2 of docs/model.md §13 (n data, m coefficients):
 
     R^2 = 1 - [SSE / (n - m - 1)] / [SST / (n - 1)]
 
@@ -38,7 +38,7 @@ __all__ = [
 
 
 def adjusted_r2(observed, predicted, m: int) -> jax.Array:
-    """Adjusted R^2 of SPEC section 5 over n points and m fitted coefficients (needs n > m + 1)."""
+    """Adjusted R^2 of docs/model.md §13 over n points and m fitted coefficients (needs n > m + 1)."""
     xp = np if isinstance(observed, np.ndarray) and isinstance(predicted, np.ndarray) else jnp
     n = observed.shape[-1]
     if n <= m + 1:

@@ -1,10 +1,10 @@
-"""Fracture tensor of a joint system (Oda 1982; Kulatilake et al. 1993; SPEC Eqs. 3-4).
+"""Fracture tensor of a joint system (Oda 1982; Kulatilake et al. 1993; docs/model.md §11).
 
     F_ij = (1/V) sum over fractures with centre in V of 2 pi r^3 n_i n_j,  r = sqrt(A/pi)
 
 The tensor is dimensionless, in (x east, y north, z up). Its components in the
 principal stress frame are F11 (along sigma_1), F22 (sigma_2), F33 (sigma_3); the lab
-frame of SPEC section 3 has sigma_1 along z, sigma_2 along y, sigma_3 along x.
+frame of docs/model.md §1 has sigma_1 along z, sigma_2 along y, sigma_3 along x.
 """
 from __future__ import annotations
 

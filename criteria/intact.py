@@ -1,4 +1,4 @@
-"""Intact-rock true-triaxial strength criteria (SPEC section 5).
+"""Intact-rock true-triaxial strength criteria (docs/model.md §12.2).
 
 Each function returns sigma_1 at failure for given sigma_2 >= sigma_3 (Pa; any one
 unit works, the criteria are homogeneous in stress) and parameters; arrays broadcast.

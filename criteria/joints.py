@@ -1,7 +1,7 @@
 """Joint sets: orientation, placement in a box, and the exact area of a plane clipped by a box.
 
 Axes are (x east, y north, z up); lengths in metres; angles at this edge in degrees.
-A set of ``count`` parallel joints is placed as in SPEC section 4: the joints are
+A set of ``count`` parallel joints is placed as in docs/model.md §11: the joints are
 ``spacing_m`` apart along the normal and centred on the box centre (for an odd count
 the middle joint passes through the centre).
 """

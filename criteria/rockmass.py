@@ -1,4 +1,4 @@
-"""Rock mass strength criteria built on the fracture tensor (SPEC section 5, Eqs. 5-15).
+"""Rock mass strength criteria built on the fracture tensor (docs/model.md §12.1, Eqs. 5-15).
 
 Every criterion gives the strength ratio S_r = sigma_J / sigma_I of a jointed block at
 (sigma_2, sigma_3) from the fracture tensor components F22 (along sigma_2) and F33

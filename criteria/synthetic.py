@@ -1,4 +1,4 @@
-"""Synthetic strength databases on the paper's test plan (SPEC sections 3-4), for demos and tests.
+"""Synthetic strength databases on the paper's test plan (docs/model.md §9, §11), for demos and tests.
 
 The data are made from known criteria plus noise; they are not simulation or lab results.
 """
@@ -57,7 +57,7 @@ def biaxial_strength(strength: Callable, sigma_3, upper, iterations: int = 80) -
 
 
 def loading_plan(sigma_3, sigma_b, sigma_c: float, step: float = 0.2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The test plan of SPEC section 3 for confinements sigma_3 with biaxial strengths sigma_b (Pa):
+    """The test plan of docs/model.md §9 for confinements sigma_3 with biaxial strengths sigma_b (Pa):
     (sigma_2, sigma_3, biaxial flag), with sigma_2 = sigma_3 + k step sigma_c while below sigma_b,
     plus the biaxial test itself (sigma_2 = sigma_b, flag True)."""
     s2s, s3s, flag = [], [], []

@@ -33,7 +33,7 @@ def test_uniaxial_point(name):
 
 
 def _residuals(name, s1, s2, s3):
-    """Each criterion's defining equation, written out from SPEC section 5 (zero on the envelope)."""
+    """Each criterion's defining equation, written out from docs/model.md §12.2 (zero on the envelope)."""
     J1 = (s1 + s2 + s3) / 3
     sqJ2 = np.sqrt(((s1 - s2) ** 2 + (s1 - s3) ** 2 + (s2 - s3) ** 2) / 6)
     tau = np.sqrt((s1 - s2) ** 2 + (s2 - s3) ** 2 + (s3 - s1) ** 2) / 3

@@ -1,4 +1,4 @@
-"""The synthetic test plan (SPEC section 3) and biaxial strengths used by the demo and tests."""
+"""The synthetic test plan (docs/model.md §9) and biaxial strengths used by the demo and tests."""
 import numpy as np
 
 from criteria import synthetic
