@@ -18,7 +18,7 @@ from criteria.joints import JointSet, joint_areas, joint_planes, _box
 
 __all__ = ["fracture_tensor", "LAB_FRAME", "stress_frame", "rotate", "principal_components"]
 
-# Rows: directions of sigma_1, sigma_2, sigma_3 in (x, y, z) for the lab tests of SPEC section 3.
+# Rows: directions of sigma_1, sigma_2, sigma_3 in (x, y, z) for the lab tests of docs/model.md §1.
 LAB_FRAME = jnp.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
 
 

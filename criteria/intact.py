@@ -169,7 +169,7 @@ def modified_lade(sigma_2, sigma_3, S0, phi, biaxial=False):
 
 
 def wiebols_cook_coefficients(sigma_3, C0, phi):
-    """(A, B, C) of the Modified Wiebols-Cook criterion (Zhou 1994) at sigma_3, SPEC section 5."""
+    """(A, B, C) of the Modified Wiebols-Cook criterion (Zhou 1994) at sigma_3, docs/model.md §12.2."""
     mu = jnp.tan(phi)
     q = _q(phi)
     C1 = (1.0 + 0.6 * mu) * C0
