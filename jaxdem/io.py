@@ -128,36 +128,3 @@ def append_history(path, history, group: str = "history") -> Path:
 def load_history(path, group: str = "history") -> dict[str, np.ndarray]:
     with h5py.File(path, "r") as f:
         return {k: f[group][k][()] for k in f[group]}
-
-
-def write_vtk(prefix, state) -> tuple[Path, Path]:
-    """Legacy-VTK files for ParaView: ``prefix_particles.vtk`` (points with radius and
-    velocity) and ``prefix_bonds.vtk`` (bonds as lines with ``intact`` and ``break_mode``)."""
-    prefix = Path(prefix)
-    prefix.parent.mkdir(parents=True, exist_ok=True)
-    p = state.particles
-    pos = np.asarray(p.pos, np.float64)
-    n = pos.shape[0]
-    pts = "\n".join(f"{x:.9g} {y:.9g} {z:.9g}" for x, y, z in pos)
-    vel = "\n".join(f"{x:.6g} {y:.6g} {z:.6g}" for x, y, z in np.asarray(p.vel))
-    rad = "\n".join(f"{r:.9g}" for r in np.asarray(p.radius))
-    fp = Path(f"{prefix}_particles.vtk")
-    fp.write_text(
-        f"# vtk DataFile Version 3.0\njaxdem particles\nASCII\nDATASET POLYDATA\nPOINTS {n} double\n{pts}\n"
-        f"VERTICES {n} {2 * n}\n" + "\n".join(f"1 {k}" for k in range(n)) + "\n"
-        f"POINT_DATA {n}\nSCALARS radius double 1\nLOOKUP_TABLE default\n{rad}\nVECTORS velocity double\n{vel}\n"
-    )
-    b = state.bonds
-    bi, bj = np.asarray(b.i), np.asarray(b.j)
-    nb = bi.size
-    intact = np.asarray(b.history.intact, np.float64)
-    mode = np.asarray(b.history.break_mode, np.int32)
-    fb = Path(f"{prefix}_bonds.vtk")
-    fb.write_text(
-        f"# vtk DataFile Version 3.0\njaxdem bonds\nASCII\nDATASET POLYDATA\nPOINTS {n} double\n{pts}\n"
-        f"LINES {nb} {3 * nb}\n" + "".join(f"2 {a} {c}\n" for a, c in zip(bi, bj))
-        + f"CELL_DATA {nb}\nSCALARS intact double 1\nLOOKUP_TABLE default\n"
-        + "".join(f"{x:.6g}\n" for x in intact)
-        + "SCALARS break_mode int 1\nLOOKUP_TABLE default\n" + "".join(f"{x}\n" for x in mode)
-    )
-    return fp, fb

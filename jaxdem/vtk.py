@@ -3,10 +3,7 @@
 Written with pyevtk's VtkFile (unstructured grids, raw appended binary data, UInt64 block
 headers, native byte order). Positions keep the state's precision (float64: exact); the
 floating fields are float32 by default (``field_dtype``), enough for display and half the
-bytes. Measured at 30,000 particles and 90,000 bonds (median of 3, shared 2-core machine):
-0.012-0.022 s for both files against 0.75-1.6 s for the legacy ASCII ``io.write_vtk``; 1.8 MB
-of particles (2.6 MB ASCII, which lacks the angular velocity) and 3.8 MB of bonds (2.6 MB
-ASCII, which lacks the forces).
+bytes (speed and size against the legacy ASCII writer: docs/engine.md, Files).
 
 ``prefix_particles.vtu``: one vertex cell per particle; point data ``radius`` (m),
 ``velocity`` (m/s), ``angular_velocity`` (rad/s) and any extra per-particle ``fields``
@@ -174,7 +171,7 @@ def write_bonds(path, state, field_dtype=np.float32) -> Path:
 
 
 def write_frame(prefix, state, fields: dict | None = None, field_dtype=np.float32) -> tuple[Path, Path]:
-    """``prefix_particles.vtu`` and ``prefix_bonds.vtu`` (the binary successor of ``io.write_vtk``)."""
+    """``prefix_particles.vtu`` and ``prefix_bonds.vtu`` (the two files of one frame)."""
     return (write_particles(f"{prefix}_particles.vtu", state, fields, field_dtype),
             write_bonds(f"{prefix}_bonds.vtu", state, field_dtype))
 
