@@ -32,6 +32,7 @@ __all__ = [
     "modified_lade",
     "wiebols_cook",
     "mohr_coulomb_C0",
+    "mohr_coulomb_c_phi",
     "mogi_A",
     "sigma_I",
     "FUNCTIONS",
@@ -48,6 +49,15 @@ def mohr_coulomb_C0(c, phi):
 
 def _q(phi):
     return (1.0 + jnp.sin(phi)) / (1.0 - jnp.sin(phi))  # = tan^2(45 deg + phi/2)
+
+
+def mohr_coulomb_c_phi(C0, q):
+    """(c, phi in rad) of the Mohr-Coulomb line sigma_1 = C0 + q sigma_3: the inverse of
+    ``mohr_coulomb_C0`` and q = (1 + sin phi) / (1 - sin phi), so sin phi = (q - 1) / (q + 1)
+    and c = C0 (1 - sin phi) / (2 cos phi). Needs q > 1."""
+    sin_phi = (q - 1.0) / (q + 1.0)
+    phi = jnp.arcsin(sin_phi)
+    return C0 * (1.0 - sin_phi) / (2.0 * jnp.cos(phi)), phi
 
 
 def mohr_coulomb(sigma_2, sigma_3, c, phi, biaxial=False):

@@ -135,3 +135,11 @@ def test_sigma_I_from_a_fitted_criterion():
         it.sigma_I("lade2", theta, S2, S3)
     with pytest.raises(ValueError, match="expected 2 coefficients"):
         it.sigma_I("lade", [1.0, 2.0, 3.0], S2, S3)
+
+
+def test_mohr_coulomb_c_phi_inverts_C0_and_q():
+    c, phi = 1.7e6, np.radians(37.0)
+    C0 = float(it.mohr_coulomb_C0(c, phi))
+    q = (1 + np.sin(phi)) / (1 - np.sin(phi))
+    c2, phi2 = it.mohr_coulomb_c_phi(C0, q)
+    assert float(c2) == pytest.approx(c, rel=1e-12) and float(phi2) == pytest.approx(phi, rel=1e-12)

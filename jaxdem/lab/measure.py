@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from criteria.intact import mohr_coulomb_c_phi
+
 
 # Trimmed affine fit: a particle whose residual exceeds median + TRIM_MADS x (scaled MAD)
 # of the kept particles' residuals is left out, and the fit repeated.
@@ -110,8 +112,8 @@ def poisson_ratio(axial: np.ndarray, lateral: np.ndarray, stress: np.ndarray, lo
 
 def mohr_coulomb_fit(sigma3, sigma1) -> dict:
     """Fit sigma_1 = C0 + q sigma_3 (least squares; docs/model.md §9) and return
-    C0, q, friction angle phi (deg) and cohesion c = C0 (1 - sin phi) / (2 cos phi), in the
-    units of the input stresses."""
+    C0, q, friction angle phi (deg) and cohesion c (``criteria.intact.mohr_coulomb_c_phi``),
+    in the units of the input stresses."""
     s3 = np.asarray(sigma3, float)
     s1 = np.asarray(sigma1, float)
     if s3.size < 2 or np.ptp(s3) == 0:
@@ -119,9 +121,7 @@ def mohr_coulomb_fit(sigma3, sigma1) -> dict:
     q, c0 = np.polyfit(s3, s1, 1)
     if not q > 1:
         raise ValueError(f"Mohr-Coulomb fit gives q = {q:.3f} <= 1 (strength not rising with confinement)")
-    sin_phi = (q - 1) / (q + 1)
-    phi = np.arcsin(sin_phi)
-    c = c0 * (1 - sin_phi) / (2 * np.cos(phi))
+    c, phi = mohr_coulomb_c_phi(c0, q)
     return {"C0": float(c0), "q": float(q), "friction_deg": float(np.degrees(phi)), "cohesion": float(c)}
 
 
