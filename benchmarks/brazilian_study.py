@@ -27,8 +27,9 @@ import numpy as np
 import jaxdem  # noqa: F401
 from jaxdem import genesis
 from jaxdem.grips import make_grips
-from jaxdem.lab.samples import cached_sample
+from jaxdem.lab import measure
 from jaxdem.lab.registry import run_test
+from jaxdem.lab.samples import cached_sample
 from jaxdem.params import MicroParams
 from jaxdem.run import run
 from jaxdem.timestep import critical_timestep
@@ -86,7 +87,7 @@ def direct_tension(sample, rate: float, params: MicroParams = MicroParams()) -> 
         return rec[-1][0] > 0.01 or (peak > 1e4 and rec[-1][1] < 0.5 * peak)
 
     t0 = time.perf_counter()
-    every = int(max(10, min(2000, 0.01 / (rate * dt) / 200)))
+    every = measure.record_interval(0.01 / (rate * dt), 200)
     run(state, model, 10**6, record_every=every, chunk_records=1, callback=cb)
     a = np.asarray(rec)
     k = int(np.argmax(a[:, 1]))
