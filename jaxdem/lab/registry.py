@@ -8,11 +8,8 @@ compression tests and the Brazilian test).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 from types import ModuleType
 from typing import Callable
-
-import jax.numpy as jnp
 
 from jaxdem.sample import Sample
 from jaxdem.lab import brazilian, compression, direct_shear, joint_normal
@@ -71,38 +68,18 @@ def check_options(kind: str, args) -> None:
         test.check(args)
 
 
-def run_test(
-    kind: str,
-    sample: Sample,
-    params: MicroParams = MicroParams(),
-    sigma3_MPa: float = 0.0,
-    sigma2_MPa: float | None = None,
-    strain_rate: float = compression.DEFAULT_STRAIN_RATE,
-    dt_safety: float = 0.8,
-    dt: float | None = None,
-    dtype=jnp.float64,
-    drop_to: float = 0.8,
-    strain_limit: float = 0.03,
-    out: str | Path | None = None,
-    progress: bool = False,
-    record_every: int | None = None,
-    chunk_records: int = 1,
-    joint_sets=(),
-    joint_sides_checking: bool = True,
-    jaw_arc_deg: float | None = brazilian.JAW_ARC_DEG,
-) -> LabResult:
+def run_test(kind: str, sample: Sample, params: MicroParams = MicroParams(), sigma3_MPa: float = 0.0,
+             sigma2_MPa: float | None = None, **options) -> LabResult:
     """Run one test on the cube ``sample``: a compression test (``compression.run``:
     uniaxial, triaxial, polyaxial, biaxial; ``joint_sets`` allowed) or the Brazilian test
-    (``brazilian.run`` on the disc carved from it; ``jaw_arc_deg``). Stresses in MPa."""
-    kw = dict(strain_rate=strain_rate, dt_safety=dt_safety, dt=dt, dtype=dtype, drop_to=drop_to,
-              strain_limit=strain_limit, out=out, progress=progress, record_every=record_every,
-              chunk_records=chunk_records)
+    (``brazilian.run`` on the disc carved from it; ``jaw_arc_deg``). Stresses in MPa;
+    ``options`` are the keyword arguments of that function (loading rate, timestep,
+    end of test, output), with its defaults."""
     if kind == brazilian.KIND:
-        if len(joint_sets):
+        if len(options.pop("joint_sets", ())):
             raise ValueError("joints in a Brazilian disc are not supported")
-        return brazilian.run(sample, params, jaw_arc_deg=jaw_arc_deg, sigma3_MPa=sigma3_MPa, sigma2_MPa=sigma2_MPa,
-                             **kw)
+        options.pop("joint_sides_checking", None)
+        return brazilian.run(sample, params, sigma3_MPa=sigma3_MPa, sigma2_MPa=sigma2_MPa, **options)
     if kind not in compression.KINDS:
         raise ValueError(f"unknown test {kind!r}; choose one of {', '.join(compression.KINDS + (brazilian.KIND,))}")
-    return compression.run(kind, sample, params, sigma3_MPa, sigma2_MPa, joint_sets=joint_sets,
-                           joint_sides_checking=joint_sides_checking, **kw)
+    return compression.run(kind, sample, params, sigma3_MPa, sigma2_MPa, **options)
