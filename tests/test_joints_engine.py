@@ -16,8 +16,9 @@ Two systems:
 * The 300-particle bonded test sample cut by one horizontal joint through its centre,
   each half a velocity-controlled grip: a direct shear of the joint.
 
-Steps are advanced by ``advance`` (a jitted ``fori_loop`` of ``step``), which compiles
-once per state layout; the sample tests reuse one layout.
+Steps are advanced by ``advance`` (a jitted loop of ``step`` with a traced step count),
+which compiles once per state layout whatever the number of steps; the sample tests reuse
+one layout. Compilation, not the steps, is what these tests spend their time on.
 """
 from __future__ import annotations
 
@@ -47,10 +48,22 @@ NX = 3  # lattice blocks are NX x NX x 2
 N_CONTACTS = NX * NX
 
 
-@functools.partial(jax.jit, static_argnums=(2,))
+@jax.jit
+def _advance(state, model, n_steps):
+    info = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(step, state, model)[1])
+    return jax.lax.fori_loop(0, n_steps, lambda _, c: step(c[0], model), (state, info))
+
+
+def advance_info(state, model, n_steps):
+    """``n_steps`` (>= 1) engine steps (the step's own neighbour rebuilds and history
+    remaps): the final state and the last step's ``StepInfo``. The count is traced, so
+    one compiled program per state layout serves every count."""
+    return _advance(state, model, jnp.asarray(n_steps, jnp.int32))
+
+
 def advance(state, model, n_steps):
-    """``n_steps`` engine steps (the step's own neighbour rebuilds and history remaps)."""
-    return jax.lax.fori_loop(0, n_steps, lambda _, s: step(s, model)[0], state)
+    """``n_steps`` engine steps: the final state (``advance_info`` without the info)."""
+    return advance_info(state, model, n_steps)[0]
 
 
 def no_walls(state):
@@ -154,7 +167,7 @@ def test_joint_closure_under_normal_load_follows_the_closed_form():
     for s in sigmas:
         state = state.replace(grips=state.grips.replace(load=jnp.asarray([[0.0] * 3, [0.0, 0.0, -N_CONTACTS * s * AREA]])))
         for _ in range(30):
-            state = advance(state, model, 100)  # the chunk the sliding test compiled
+            state = advance(state, model, 100)  # the program the sliding test compiled
         closures.append(c0 - float(state.grips.displacement[1, 2]))
         hist = state.joints.history
         on = np.asarray(hist.orientation) != 0
@@ -302,8 +315,10 @@ def test_joint_history_survives_neighbour_rebuilds_and_capacity_growth():
             a, b = np.asarray(leaf_old), np.asarray(leaf_new)
             for k in common:
                 np.testing.assert_array_equal(b[gslot[k]], a[slot[k]], err_msg=f"{name} history of pair {k}")
-    s_old, info_old = step(st, model)
-    s_new, info_new = step(grown, model)
+    # One step each, jitted: ``st``'s layout is the one the slide compiled, only the grown
+    # one compiles (an eager step costs several compilations of its parts per layout).
+    s_old, info_old = advance_info(st, model, 1)
+    s_new, info_new = advance_info(grown, model, 1)
     np.testing.assert_allclose(np.asarray(s_new.particles.pos), np.asarray(s_old.particles.pos), rtol=0, atol=1e-15)
     np.testing.assert_allclose(np.asarray(s_new.grips.force), np.asarray(s_old.grips.force), rtol=1e-10)
     np.testing.assert_allclose(float(info_new.contact_energy), float(info_old.contact_energy), rtol=1e-12)
@@ -401,9 +416,10 @@ def test_critical_timestep_uses_the_joint_stiffness():
     lo, hi = np.full(3, -0.02), np.full(3, 0.02)
     model = params.model(1.0)
     base = no_walls(init_state(p, walls_mod.box_walls(lo, hi)))
-    rock_k = np.asarray(particle_stiffness(base, model)[0])
+    stiffness = jax.jit(particle_stiffness)  # one compilation per layout, not one per operation
+    rock_k = np.asarray(stiffness(base, model)[0])
     st, _ = install_joints(base, joints.planes_for([JointSet(0.0, 0.0, 0.01, 1)], lo, hi))
-    kt, kr = (np.asarray(a) for a in particle_stiffness(st, model))
+    kt, kr = (np.asarray(a) for a in stiffness(st, model))
     f_n = sigma_for(c, k_n, b) * AREA
     np.testing.assert_allclose(kt, b * f_n, rtol=1e-9)
     assert b * f_n > params.joint_k_s * AREA
@@ -450,12 +466,17 @@ def test_jointed_sample_is_weaker_than_intact_and_45_weaker_than_15():
     """Uniaxial tests on the 300-particle sample (strain rate 0.3 /s, stop at 1 % strain):
     intact > 030/15 > 030/45, three joints 42 mm apart. A 45-degree joint with
     mu_J = 0.5 (friction angle 26.6 deg) slides under a uniaxial load, so that sample has
-    almost no strength; the 15-degree set is too flat to slide and only removes bonds."""
+    almost no strength; the 15-degree set is too flat to slide and only removes bonds.
+    The 030/45 sample stops at 0.5 % strain: it slides from the start, its peak is at
+    0.005 % strain (the same peak as with the 1 % limit, measured 0.050 MPa). The intact
+    run ends itself past its peak (peak at 0.57 %, end at 0.64 %); the 030/15 one peaks at
+    0.84 %."""
     s = sample()
     peaks = {}
     for label in (None, "030/15", "030/45"):
         sets = () if label is None else parse_system(label, 0.042, 3)
-        res = run_test("uniaxial", s, joint_sets=sets, strain_rate=0.3, strain_limit=0.01)
+        limit = 0.005 if label == "030/45" else 0.01
+        res = run_test("uniaxial", s, joint_sets=sets, strain_rate=0.3, strain_limit=limit)
         peaks[label] = res.summary["peak_MPa"]
         if label:
             assert res.summary["joints"] == label and res.summary["bonds_removed"] > 100
