@@ -450,6 +450,16 @@ def test_params_in_lab_units_and_bad_params():
         sj.init_history(3, normal=np.zeros((2, 3)))
 
 
+@jax.jit
+def _forces_at_rest(pos, radius, i, j, valid, h, params):
+    """Geometry, law forces and history of the list's pairs at ``pos``, all at rest (one
+    compilation per list size, not one per operation of the law)."""
+    zero = jnp.zeros_like(pos)
+    g = of_pairs(pos, zero, zero, radius, i, j, valid, DT)
+    f, h = sj.forces(g, h, params)
+    return g, f, h
+
+
 def test_contacts_formed_after_a_rebuild_get_the_joint_law():
     """The step's recipe with the real neighbour list: sides recorded at insertion, then
     after every rebuild ``pair_normal(pair_joint(nl.i, nl.j, sides0))`` into the remapped
@@ -473,8 +483,7 @@ def test_contacts_formed_after_a_rebuild_get_the_joint_law():
 
     nl = neighbours.allocate(pos0, radius, 0.2 * r, *box, capacity_factor=3.0)
     h = sj.init_history(nl.i.shape[0], normal=joints.pair_normal(joints.pair_joint(nl.i, nl.j, sides0), planes[0]))
-    zero = jnp.zeros_like(jnp.asarray(pos0))
-    _, h = sj.forces(of_pairs(jnp.asarray(pos0), zero, zero, radius, nl.i, nl.j, nl.valid, DT), h, LIN)
+    _, _, h = _forces_at_rest(jnp.asarray(pos0), radius, nl.i, nl.j, nl.valid, h, LIN)
     pos1 = pos0 + np.where(block[:, None] == 1, [3 * r, 0.0, 0.0], 0.0)
     new = neighbours.build(nl, jnp.asarray(pos1), radius)
     assert not bool(new.overflow)
@@ -491,8 +500,7 @@ def test_contacts_formed_after_a_rebuild_get_the_joint_law():
     fresh = np.array([(a, b) not in old_keys for a, b in zip(i, j)]) & across
     assert fresh.sum() >= 8  # contacts across the joint that the insertion list did not have
 
-    geo = of_pairs(jnp.asarray(pos1), zero, zero, radius, new.i, new.j, new.valid, DT)
-    f, _ = sj.forces(geo, h, LIN)
+    geo, f, _ = _forces_at_rest(jnp.asarray(pos1), radius, new.i, new.j, new.valid, h, LIN)
     touching = np.asarray(geo.overlap)[valid] > 0
     hit = fresh & touching
     assert hit.sum() >= 4
