@@ -229,7 +229,7 @@ def test_toml_round_trip_and_errors(tmp_path):
         load_toml(f)
 
 
-@pytest.mark.parametrize("args, needle", [
+BAD_CLI = [
     (["test", "polyaxial", "--s3", "2", "--s2", "1"], "--s2 (1.0 MPa) must be >= --s3"),
     (["test", "uniaxial", "--particles", "-5"], "--particles must be >= 1"),
     (["test", "triaxial", "--s3", "-1"], "--s3 must be a finite number >= 0"),
@@ -237,14 +237,42 @@ def test_toml_round_trip_and_errors(tmp_path):
     (["test", "uniaxial", "--params", "/nonexistent.toml"], "parameter file not found"),
     (["test", "squash"], "invalid choice"),
     (["bench", "--steps", "0"], "--steps must be >= 1"),
-])
-def test_cli_bad_input_exits_2_with_one_line(args, needle, tmp_path):
-    r = subprocess.run([sys.executable, "-m", "jaxdem", *args, "--out", str(tmp_path)] if args[0] == "test"
-                       else [sys.executable, "-m", "jaxdem", *args], capture_output=True, text=True, cwd=tmp_path)
+]
+
+
+def _cli_args(args, out):
+    return [*args, "--out", str(out)] if args[0] == "test" else list(args)
+
+
+def _one_error_line(stderr, needle):
+    lines = [ln for ln in stderr.splitlines() if ln.strip() and not ln.startswith("sample:")]
+    assert len(lines) == 1 and needle in lines[0], stderr
+    assert "Traceback" not in stderr
+
+
+@pytest.mark.parametrize("args, needle", BAD_CLI)
+def test_cli_bad_input_exits_2_with_one_line(args, needle, tmp_path, monkeypatch, capsys):
+    """In process: ``jaxdem.cli.main`` returns 2 (or exits 2 from argument parsing) with one
+    line on stderr and no traceback."""
+    from jaxdem import cli
+
+    monkeypatch.chdir(tmp_path)
+    try:
+        code = cli.main(_cli_args(args, tmp_path))
+    except SystemExit as e:
+        code = e.code
+    err = capsys.readouterr().err
+    assert code == 2, err
+    _one_error_line(err, needle)
+
+
+def test_python_m_jaxdem_exits_2_with_one_line(tmp_path):
+    """The real entry point: ``python -m jaxdem`` with bad input exits with status 2, one line."""
+    args, needle = BAD_CLI[0]
+    r = subprocess.run([sys.executable, "-m", "jaxdem", *_cli_args(args, tmp_path)], capture_output=True, text=True,
+                       cwd=tmp_path)
     assert r.returncode == 2, r.stderr
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip() and not ln.startswith("sample:")]
-    assert len(lines) == 1 and needle in lines[0], r.stderr
-    assert "Traceback" not in r.stderr
+    _one_error_line(r.stderr, needle)
 
 
 def test_plots_write_png_files(polyaxial, tmp_path):
