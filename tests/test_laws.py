@@ -467,11 +467,13 @@ def bond_response(Ebar_c, lam, eps=0.0, steps=20):
 
 @pytest.mark.parametrize("regime,friction", [("elastic", 0.5), ("slipping", 0.05)])
 def test_contact_gradient_matches_finite_differences(regime, friction):
-    """12 steps of sliding: below the slip limit (d/d mu = 0) or slipping since step 3."""
+    """12 steps of sliding: below the slip limit (d/d mu = 0) or slipping since step 3.
+    Both derivatives come from one reverse pass (one compile)."""
+    grads = jax.grad(contact_response, argnums=(0, 1))(1e9, friction)
     for x, arg in ((1e9, 0), (friction, 1)):
         def fun(v):
             return contact_response(*((v, friction) if arg == 0 else (1e9, v)))
-        g = float(jax.grad(fun)(x))
+        g = float(grads[arg])
         fd = float(central_fd(fun, x))
         if regime == "elastic" and arg == 1:
             assert g == 0 and abs(fd) < 1e-9
@@ -482,10 +484,11 @@ def test_contact_gradient_matches_finite_differences(regime, friction):
 
 @pytest.mark.parametrize("eps", [0.0, 0.3])
 def test_bond_gradient_matches_finite_differences(eps):
+    grads = jax.grad(bond_response, argnums=(0, 1))(2e9, 0.8, eps)  # one reverse pass, one compile
     for arg, x in ((0, 2e9), (1, 0.8)):
         def fun(v):
             return bond_response(*((v, 0.8) if arg == 0 else (2e9, v)), eps=eps)
-        g = float(jax.grad(fun)(x))
+        g = float(grads[arg])
         fd = float(central_fd(fun, x))
         assert g != 0
         np.testing.assert_allclose(g, fd, rtol=1e-6)
