@@ -320,7 +320,8 @@ def box(wall_capacity: int):
 
 @pytest.fixture(scope="module")
 def servo_run():
-    s = box(128)
+    """The servo box run with room for its 96 wall candidate pairs from the start (never overflows)."""
+    s = box(96)
     mdl = MicroParams(damping=0.7).model(1e-7)
     mdl = mdl.replace(dt=jnp.asarray(0.5 * critical_timestep(s, mdl)))
     return s, mdl, *run(s, mdl, 3200, record_every=REC, chunk_records=CHUNK)
@@ -349,8 +350,9 @@ def test_servo_walls_hold_target_stress(servo_run):
 def test_wall_overflow_grows_and_matches_large_capacity(servo_run):
     """16 spheres touch each face, 96 candidate pairs in all; room for 48 overflows in the
     first chunk, run doubles it and redoes the chunk: the result equals the run that
-    never overflowed (room for 128)."""
+    never overflowed (room for 96 from the start: the same shapes, no new compile)."""
     _, mdl, ref, _ = servo_run
+    assert ref.walls.capacity == 96 and not bool(ref.walls.overflow)  # the reference never grew
     s = box(48)
     out, h = run(s, mdl, 3200, record_every=REC, chunk_records=CHUNK)
     assert out.walls.capacity == 96 and not bool(out.walls.overflow)
