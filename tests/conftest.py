@@ -50,15 +50,25 @@ def pytest_sessionfinish(session):
 
 
 def pytest_configure(config):
-    """JAXDEM_TEST_XLA_CACHE=on (a fresh folder for this run, removed at the end) or a folder path
-    (kept: later runs reload from it) turns on JAX's persistent compilation cache."""
-    if not hasattr(config, "workerinput"):
+    """JAX's persistent compilation cache for the run, so that a program compiled once is
+    loaded, not compiled again, by the processes that need it too: the pytest-xdist workers,
+    the notebooks' kernels, and this process after a cache clear. JAXDEM_TEST_XLA_CACHE:
+    "on" (default: a fresh folder for this run, removed at the end), a folder path (kept:
+    later runs reload from it) or "off". The controller exports the folder through JAX's
+    own environment variables, which every worker and kernel it starts inherits."""
+    if hasattr(config, "workerinput"):  # an xdist worker: the controller set the environment
+        d = os.environ.get("JAX_COMPILATION_CACHE_DIR")
+    else:
         config.pluginmanager.register(_WorkerMaps(), "jaxdem-worker-maps")
-    d = os.environ.get("JAXDEM_TEST_XLA_CACHE", "off")
-    if d == "off":
+        d = os.environ.get("JAXDEM_TEST_XLA_CACHE", "on")
+        if d == "off":
+            return
+        if d == "on":
+            d, _xla_cache["own"] = tempfile.mkdtemp(prefix="jaxdem-xla-cache-"), True
+        os.environ.update(JAX_COMPILATION_CACHE_DIR=d, JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
+                          JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="-1")
+    if not d:
         return
-    if d == "on":
-        d, _xla_cache["own"] = tempfile.mkdtemp(prefix="jaxdem-xla-cache-"), True
     _xla_cache["dir"] = d
     jax.config.update("jax_compilation_cache_dir", d)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
