@@ -87,6 +87,12 @@ class TimestepRule:
         if not 0 < self.safety <= 1:
             raise ValueError(f"timestep safety factor must be in (0, 1], got {self.safety}")
 
+    @classmethod
+    def of_run(cls, dt: float | None, dt_safety: float) -> "TimestepRule":
+        """The rule of a lab test: dt from ``dt_safety`` (``dt`` None) follows the critical
+        timestep down; a fixed ``dt`` is refused once above the critical timestep."""
+        return cls(dt_safety, reduce=True) if dt is None else cls(1.0, reduce=False)
+
 
 def limit_timestep(state: SimState, model: Model, rule: TimestepRule) -> tuple[Model, float]:
     """(model, dt_crit): ``model`` with its dt within ``rule.safety`` x the critical

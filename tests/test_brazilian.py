@@ -197,3 +197,16 @@ def test_jaw_summary_reports_isrm_2p_over_pi_d_t_and_hondros_beside_it():
     import inspect
     defaults = {k: v.default for k, v in inspect.signature(brazilian.run).parameters.items()}
     assert defaults["thickness_ratio"] == 0.5 and defaults["jaw_arc_deg"] == "isrm"
+
+
+def test_a_fixed_timestep_above_the_critical_one_is_refused(sample):
+    """The Brazilian runs on the lab tests' timestep rule (``TimestepRule.of_run``): a
+    fixed dt above the disc's critical timestep is refused before it can blow up."""
+    from jaxdem.lab.brazilian import isrm_disc
+    from jaxdem.lab.compression import prepare
+    from jaxdem.params import MicroParams
+    from jaxdem.timestep import TimestepError
+    disc, _, _ = isrm_disc(sample, 1.0)
+    _, _, dt_crit = prepare(disc, MicroParams(), np.float64, None, 1.0)
+    with pytest.raises(TimestepError, match="critical timestep"):
+        run_test("brazilian", sample, strain_rate=1.0, thickness_ratio=1.0, jaw_arc_deg=60.0, dt=1.5 * dt_crit)

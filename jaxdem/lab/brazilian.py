@@ -28,6 +28,7 @@ from jaxdem.lab.results import LabResult
 from jaxdem.lab.samples import disc_sample
 from jaxdem.lab.stages import PostPeak, Progress, Stage, StageResult, WallMode, WallRows, run_stages
 from jaxdem.params import MicroParams
+from jaxdem.timestep import TimestepRule
 
 F, V = WallMode.FREE, WallMode.VELOCITY
 KIND = "brazilian"
@@ -215,6 +216,7 @@ def run(
         if params.wall_friction == 0:
             params = dataclasses.replace(params, wall_friction=params.friction)
     t0 = time.perf_counter()
+    dt_user = dt
     state, model, dt = prepare(disc, params, dtype, dt, dt_safety)
     # Room for the whole strain limit (fine discs need more steps than a cube's default).
     stage = dataclasses.replace(stage, max_steps=max(stage.max_steps, int(1.2 * strain_limit / (strain_rate * dt))))
@@ -226,7 +228,8 @@ def run(
         record_every = measure.record_interval(0.01 / (strain_rate * dt), ROWS_PER_PERCENT)
     path, rf = result_file(out, KIND, disc, params, sigma3_MPa, sigma2_MPa, dt, strain_rate)
     prog = Progress(progress, 0)
-    state, results = run_stages(state, model, [stage], record_every, chunk_records, prog, rf)
+    state, results = run_stages(state, model, [stage], record_every, chunk_records, prog, rf,
+                                timestep=TimestepRule.of_run(dt_user, dt_safety))
     prog.close()
     jaw_particles = None if member is None else np.bincount(member[member >= 0]).tolist()
     return finish(KIND, disc, state, results, summary(results[-1], d, t, jaw_arc_deg, jaw_particles),

@@ -238,7 +238,7 @@ def run(
     eq = Equilibrium() if equilibrium_tol is None else Equilibrium(unbalanced=float(equilibrium_tol))
     if not eq.unbalanced > 0:
         raise ValueError(f"equilibrium tolerance must be > 0, got {equilibrium_tol}")
-    rule = TimestepRule(dt_safety, reduce=True) if dt is None else TimestepRule(1.0, reduce=False)
+    rule = TimestepRule.of_run(dt, dt_safety)
     stages = stages_for(kind, s3, s2, strain_rate, drop_to, strain_limit, eq)
     t0 = time.perf_counter()
     joint_sets = as_joint_sets(joint_sets)

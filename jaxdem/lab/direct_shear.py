@@ -180,17 +180,19 @@ def direct_shear(
     probe = lambda s, stage, pos_ref: GripRows(s, stage, pos_ref, area)  # noqa: E731
     normal = Stage("normal", None, end=Hold("normal_force_N", sigma_n * area, 0.01, 3), max_steps=normal_max_steps,
                    reset_strain=True, probe=probe)
-    state, res_n = run_stage(state, model, normal, None, record_every, 1, prog, result_file=rf)
+    # Stiffer joint contacts under load (K_n = B sigma) lower the critical timestep: dt
+    # follows it down between chunks, in both stages.
+    rule = TimestepRule(dt_safety)
+    state, res_n = run_stage(state, model, normal, None, record_every, 1, prog, result_file=rf, timestep=rule)
     if res_n.ended_by == "max_steps":
         raise RuntimeError(f"direct shear: the normal load did not settle in {normal_max_steps} steps")
-    # Stiffer joint contacts under load (K_n = B sigma) may lower the critical timestep.
-    model, _ = limit_timestep(state, model, TimestepRule(dt_safety))
+    model, _ = limit_timestep(state, model, rule)
     dt = float(model.dt)
     g = state.grips
     state = state.replace(grips=g.replace(velocity=g.velocity.at[1, 0].set(rate)))
     shear = Stage("shear", None, end=Reach("shear_displacement_m", u_max),
-                  max_steps=int(math.ceil(u_max / (rate * dt))) + 2 * record_every, reset_strain=True, probe=probe)
-    state, res_s = run_stage(state, model, shear, None, record_every, 1, prog, result_file=rf)
+                  max_steps=int(math.ceil(2 * u_max / (rate * dt))), reset_strain=True, probe=probe)  # room if dt falls
+    state, res_s = run_stage(state, model, shear, None, record_every, 1, prog, result_file=rf, timestep=rule)
     prog.close()
     summary_ = summary(res_s.rows, d_min)
     summary_.update({

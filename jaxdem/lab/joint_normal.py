@@ -26,7 +26,7 @@ from jaxdem.lab.results import JointTestResult, ResultFile
 from jaxdem.lab.samples import NORMAL_SIZE_M, cylinder_geometry, mid_joint
 from jaxdem.lab.stages import AnyOf, PostPeak, Progress, Reach, Stage, WallMode, run_stage
 from jaxdem.params import MicroParams
-from jaxdem.timestep import critical_timestep
+from jaxdem.timestep import TimestepRule, critical_timestep
 
 KIND = "joint-normal"
 DEFAULT_NORMAL_RATE = 0.1    # 1/s axial strain rate of the platens (the lab tests' default)
@@ -72,8 +72,8 @@ def platen_stage(name: str, rate: float, max_stress: float, area: float, max_ste
                  probe=lambda s, stage, pos_ref: PlatenRows(s, stage, pos_ref, area))
 
 
-def _platen_loading(state, model, stage: Stage, rf, prog, record_every):
-    state, res = run_stage(state, model, stage, None, record_every, 1, prog, result_file=rf)
+def _platen_loading(state, model, stage: Stage, rf, prog, record_every, timestep: TimestepRule):
+    state, res = run_stage(state, model, stage, None, record_every, 1, prog, result_file=rf, timestep=timestep)
     if res.rows.get("axial_stress_Pa", np.zeros(0)).size < 3:
         raise RuntimeError(f"joint normal test ({stage.name}): fewer than 3 rows recorded")
     return state, res.rows, res.reason if res.ended_by == "criterion" else "max_steps"
@@ -139,6 +139,8 @@ def joint_normal(
         raise RuntimeError(f"joint normal test: the far plane removed {removed} bonds (sample outside its box?)")
     dt = dt_safety * min(critical_timestep(s, params.model(1.0, dtype)) for s in (intact, jointed))
     model = params.model(dt, dtype)
+    # The joint stiffens as B sigma_n under load: dt follows the critical timestep down.
+    rule = TimestepRule(dt_safety)
     if record_every is None:
         record_every = measure.record_interval(top / ROCK_E_PA / (rate * dt), LOADING_ROWS)
     path = rf = None
@@ -150,11 +152,11 @@ def joint_normal(
                                "area": "nominal pi D^2 / 4"})
     prog = Progress(progress)
     _, ri, end_i = _platen_loading(intact, model, platen_stage("intact", rate, top, area, max_steps), rf, prog,
-                                   record_every)
+                                   record_every, rule)
     # The jointed run goes up to what the intact cylinder reached (it may fail first).
     top_j = min(top, float(np.max(ri["axial_stress_Pa"])))
     _, rj, end_j = _platen_loading(jointed, model, platen_stage("jointed", rate, top_j, area, max_steps), rf, prog,
-                                   record_every)
+                                   record_every, rule)
     prog.close()
     sigma, closure = closure_curve(ri, rj)
     closure = closure - closure[0]
