@@ -21,6 +21,7 @@ import numpy as np
 import optax
 
 from criteria.criterion import Criterion
+from jaxdem.provenance import jsonable  # noqa: F401  (criteria.fit.jsonable: the one strict-JSON conversion)
 
 __all__ = [
     "FitResult",
@@ -373,14 +374,3 @@ def compare(a: FitResult, b: FitResult) -> dict[str, Any]:
             "params_relative": {k: (pb[k] - pa[k]) / abs(pa[k]) if pa[k] != 0 else math.inf for k in pa}}
 
 
-def jsonable(obj):
-    """obj with non-finite floats replaced by None and numpy scalars by Python ones (strict JSON)."""
-    if isinstance(obj, dict):
-        return {k: jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, (float, np.floating)):
-        return float(obj) if math.isfinite(obj) else None
-    if isinstance(obj, np.integer):
-        return int(obj)
-    return obj

@@ -11,6 +11,10 @@ as lists; numpy scalars and arrays as Python numbers and lists; dataclasses as d
 clean exit the temporary file is renamed over ``path`` (``os.replace``: atomic on POSIX,
 so a reader sees the old file or the new one, never a partial one), on an error it is
 removed. ``write_text_atomic`` / ``write_json_atomic`` use it.
+
+``jsonable(obj)`` / ``dumps(obj)``: strict JSON of results (non-finite floats become
+null, numpy scalars Python numbers; ``allow_nan=False``), the one conversion every printed
+or written result goes through (a summary names why a value is null in ``undefined``).
 """
 from __future__ import annotations
 
@@ -78,11 +82,36 @@ def atomic_path(path):
         raise
 
 
+def jsonable(obj):
+    """``obj`` with non-finite floats replaced by None, numpy scalars and arrays by Python
+    ones, tuples by lists (strict JSON)."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def dumps(obj, indent: int | None = None) -> str:
+    """Strict JSON text of ``obj`` (``jsonable``, then ``allow_nan=False``)."""
+    return json.dumps(jsonable(obj), indent=indent, allow_nan=False)
+
+
 def write_text_atomic(path, text: str) -> None:
     with atomic_path(path) as tmp:
         tmp.write_text(text)
 
 
 def write_json_atomic(path, obj, indent: int | None = 1) -> None:
-    """Strict JSON (no NaN/Infinity: ``allow_nan=False`` raises on them)."""
+    """Strict JSON (no NaN/Infinity: ``allow_nan=False`` raises on them; ``dumps`` writes null)."""
     write_text_atomic(path, json.dumps(obj, indent=indent, allow_nan=False) + "\n")

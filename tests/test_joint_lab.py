@@ -10,6 +10,7 @@ synthetic data for the fits. Sample: tests/data/box_50x50x50mm_dmin5.5mm_seed0.h
 """
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import functools
 import json
@@ -210,17 +211,26 @@ def test_cli_direct_shear_json(tmp_path, monkeypatch, capsys, sheared):
         assert f.attrs["complete"]
 
 
-def test_cli_intact_peak_reads_only_complete_files(tmp_path):
-    f = tmp_path / "triaxial_s3-1_s2-1_N300_seed0.h5"
-    assert intact_peak(tmp_path, "triaxial", 1.0, 1.0, 300, 0) is None  # no file
+def test_cli_intact_peak_reads_only_the_complete_file_of_the_same_settings(tmp_path):
+    from jaxdem.lab.compression import result_path, run_settings
+    from jaxdem.lab.samples import cached_sample
+
+    s = cached_sample(300, 0)
+    js = cli_joint_sets(argparse.Namespace(joints="030/15", spacing=42.0, count=3))
+    jointed = run_settings("triaxial", s, MicroParams(), 1.0, 1.0, 0.1, js, True)
+    f = result_path(tmp_path, run_settings("triaxial", s, MicroParams(), 1.0, 1.0, 0.1))
+    assert intact_peak(tmp_path, jointed) is None  # no file
     with h5py.File(f, "w") as h:
         h.attrs["complete"] = False
         h.attrs["summary"] = json.dumps({"peak_MPa": 7.5})
-    assert intact_peak(tmp_path, "triaxial", 1.0, 1.0, 300, 0) is None  # interrupted run
+    assert intact_peak(tmp_path, jointed) is None  # interrupted run
     with h5py.File(f, "a") as h:
         h.attrs["complete"] = True
-    assert intact_peak(tmp_path, "triaxial", 1.0, 1.0, 300, 0) == 7.5
-    assert intact_peak(tmp_path, "triaxial", 2.0, 2.0, 300, 0) is None  # other stresses
+    assert intact_peak(tmp_path, jointed) == 7.5
+    # Other stresses, other parameters, another loading rate: another key, never this file.
+    assert intact_peak(tmp_path, run_settings("triaxial", s, MicroParams(), 2.0, 2.0, 0.1, js, True)) is None
+    assert intact_peak(tmp_path, run_settings("triaxial", s, MicroParams(friction=0.0), 1.0, 1.0, 0.1, js)) is None
+    assert intact_peak(tmp_path, run_settings("triaxial", s, MicroParams(), 1.0, 1.0, 0.2, js, True)) is None
 
 
 def test_box_radii_fill_the_box_volume_and_bad_sizes_are_refused():

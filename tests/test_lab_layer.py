@@ -23,13 +23,14 @@ def test_result_file_buffers_rows_and_writes_them_in_chunks(tmp_path):
     for k in range(120):
         rf.row("a", {"step": k, "stress_Pa": np.array([1.0, 2.0, 3.0]) * k})
         if k == 60:
-            with h5py.File(rf.path) as f:  # one chunk of 50 written, the rest buffered
+            with h5py.File(rf.partial) as f:  # one chunk of 50 written, the rest buffered
                 assert f["stages/a/step"].shape == (50,) and not f.attrs["complete"]
     rf.flush()  # what the stage runner does when a stage ends (also by an error)
-    with h5py.File(rf.path) as f:
+    assert not rf.path.exists()  # rows go to the partial file until the end
+    with h5py.File(rf.partial) as f:
         assert f["stages/a/step"][()].tolist() == list(range(120))
         assert f["stages/a/stress_Pa"].shape == (120, 3) and f["stages/a/step"].dtype == np.int64
-    assert complete_summary(rf.path) is None  # not finished: an interrupted run
+    assert complete_summary(rf.partial) is None  # not finished: an interrupted run
     rf.rows("b", {"closure_m": np.arange(3.0)})
     rf.finish({"peak_MPa": 1.5})
     assert complete_summary(rf.path) == {"peak_MPa": 1.5}

@@ -23,8 +23,9 @@ from jaxdem.sample import Sample
 from jaxdem.grips import make_grips
 from jaxdem.lab import measure, plots
 from jaxdem.lab.compression import (DEFAULT_STRAIN_RATE, ROWS_PER_PERCENT, check_loading, cli_report, cli_sample,
+                                    run_settings, timing_settings,
                                     cracks, finish, prepare, result_file)
-from jaxdem.lab.results import LabResult
+from jaxdem.lab.results import CHECKPOINT_S, LabResult
 from jaxdem.lab.samples import disc_sample
 from jaxdem.lab.stages import PostPeak, Progress, Stage, StageResult, WallMode, WallRows, run_stages
 from jaxdem.params import MicroParams
@@ -179,6 +180,8 @@ def run(
     sigma3_MPa: float = 0.0,
     sigma2_MPa: float | None = None,
     thickness_ratio: float = ISRM_THICKNESS_RATIO,
+    resume: bool = True,
+    checkpoint_s: float | None = CHECKPOINT_S,
 ) -> LabResult:
     """A Brazilian test on the disc of t/D = ``thickness_ratio`` (default the ISRM 0.5)
     carved from the cube ``sample`` (``isrm_disc``). ``jaw_arc_deg``: contact arc 2 alpha
@@ -215,6 +218,22 @@ def run(
         if params.wall_friction == 0:
             params = dataclasses.replace(params, wall_friction=params.friction)
     t0 = time.perf_counter()
+    settings = run_settings(KIND, disc, params, sigma3_MPa, sigma2_MPa, strain_rate, **timing_settings(
+        dt_safety, dt, dtype, drop_to, strain_limit, record_every, chunk_records, None),
+        jaw_arc_deg=jaw_arc_deg, thickness_ratio=thickness_ratio)
+    path, rf = result_file(out, settings, disc, resume, checkpoint_s)
+    try:
+        r = _run(disc, params, dtype, dt, dt_safety, stage, strain_limit, strain_rate, member, d, t, record_every,
+                 chunk_records, progress, path, rf, t0, sigma3_MPa, sigma2_MPa, jaw_arc_deg)
+    finally:
+        if rf is not None:
+            rf.close()
+    r.settings = settings
+    return r
+
+
+def _run(disc, params, dtype, dt, dt_safety, stage, strain_limit, strain_rate, member, d, t, record_every,
+         chunk_records, progress, path, rf, t0, sigma3_MPa, sigma2_MPa, jaw_arc_deg):
     state, model, dt = prepare(disc, params, dtype, dt, dt_safety)
     # Room for the whole strain limit (fine discs need more steps than a cube's default).
     stage = dataclasses.replace(stage, max_steps=max(stage.max_steps, int(1.2 * strain_limit / (strain_rate * dt))))
@@ -224,7 +243,6 @@ def run(
                                                velocity=[[0.0, 0.0, v], [0.0, 0.0, -v]], dtype=dtype))
     if record_every is None:
         record_every = measure.record_interval(0.01 / (strain_rate * dt), ROWS_PER_PERCENT)
-    path, rf = result_file(out, KIND, disc, params, sigma3_MPa, sigma2_MPa, dt, strain_rate)
     prog = Progress(progress, 0)
     state, results = run_stages(state, model, [stage], record_every, chunk_records, prog, rf)
     prog.close()

@@ -19,6 +19,7 @@ stage-table test shares (the Brazilian test uses them too).
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import sys
 import time
@@ -33,10 +34,11 @@ from jaxdem import genesis
 from jaxdem.sample import Sample
 from jaxdem.joints import as_joint_sets
 from jaxdem.lab import measure, plots
-from jaxdem.lab.results import LabResult, ResultFile, complete_summary
+from jaxdem.lab.results import CHECKPOINT_S, LabResult, ResultFile, complete_summary
 from jaxdem.lab.samples import SAMPLE_CACHE, cached_sample
 from jaxdem.lab.stages import Equilibrium, PostPeak, Progress, Stage, StageResult, WallMode, run_stages
 from jaxdem.params import MicroParams
+from jaxdem.provenance import dumps, run_key
 from jaxdem.timestep import TimestepRule, critical_timestep
 
 F, S, V = WallMode.FREE, WallMode.SERVO, WallMode.VELOCITY
@@ -149,19 +151,43 @@ def prepare(sample: Sample, params: MicroParams, dtype, dt: float | None, dt_saf
     return state, params.model(dt, dtype), dt
 
 
-def result_file(out, kind: str, sample: Sample, params: MicroParams, sigma3_MPa: float, sigma2_MPa: float,
-                dt: float, strain_rate: float, joint_sets=(), joint_sides_checking: bool = True):
-    """(path, ResultFile) of a stage-table test in folder ``out``, or (None, None)."""
+def run_settings(kind: str, sample: Sample, params: MicroParams, sigma3_MPa: float, sigma2_MPa: float,
+                 strain_rate: float, joint_sets=(), joint_sides_checking: bool = True, **rest) -> dict:
+    """Everything that decides a stage-table test's result (``provenance.run_key`` hashes
+    it; ``rest``: the timestep rule, end of test, recording, dtype, ...)."""
+    return {"test": kind, "sigma3_MPa": float(sigma3_MPa), "sigma2_MPa": float(sigma2_MPa), "params": vars(params),
+            "particles": sample.n_particles, "seed": sample.seed, "sample_sha256": sample_digest(sample),
+            "strain_rate_per_s": float(strain_rate), "joint_sets": [dataclasses.asdict(js) for js in joint_sets],
+            "joint_sides_checking": bool(joint_sides_checking) if joint_sets else True, **rest}
+
+
+def sample_digest(sample: Sample) -> str:
+    """A hash of the sample's particles and bonds (the same size and seed, another packing: another key)."""
+    h = hashlib.sha256()
+    for a in (sample.pos, sample.radius, sample.bond_i, sample.bond_j, sample.bond_score, sample.bond_score_cohesion):
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()[:16]
+
+
+def result_path(out, settings: dict) -> Path:
+    """The result file of ``settings`` in folder ``out``: readable fields, then the run key."""
+    js = settings["joint_sets"]
+    tag = "" if not js else "_j" + "+".join(j["label"].replace("/", "-") for j in js) + (
+        "" if settings["joint_sides_checking"] else "_noJSC")
+    return Path(out) / (f"{settings['test']}_s3-{settings['sigma3_MPa']:g}_s2-{settings['sigma2_MPa']:g}_"
+                        f"N{settings['particles']}_seed{settings['seed']}{tag}_{run_key(settings)}.h5")
+
+
+def result_file(out, settings: dict, sample: Sample, resume: bool = True, checkpoint_s: float | None = CHECKPOINT_S):
+    """(path, ResultFile) of a stage-table test in folder ``out``, or (None, None); taken
+    (locked) before any work, resumed from its checkpoint if there is one."""
     if out is None:
         return None, None
-    tag = "" if not joint_sets else "_j" + "+".join(js.label.replace("/", "-") for js in joint_sets) + (
-        "" if joint_sides_checking else "_noJSC")
-    path = Path(out) / f"{kind}_s3-{sigma3_MPa:g}_s2-{sigma2_MPa:g}_N{sample.n_particles}_seed{sample.seed}{tag}.h5"
-    return path, ResultFile(path, {"test": kind, "sigma3_MPa": sigma3_MPa, "sigma2_MPa": sigma2_MPa,
-                                   "params": vars(params), "sample": sample.report, "dt_s": dt,
-                                   "strain_rate_per_s": strain_rate,
-                                   "joint_sets": [dataclasses.asdict(js) for js in joint_sets],
-                                   "joint_sides_checking": bool(joint_sides_checking)})
+    path = result_path(out, settings)
+    attrs = {k: settings[k] for k in ("test", "sigma3_MPa", "sigma2_MPa", "params", "strain_rate_per_s",
+                                      "joint_sets", "joint_sides_checking")}
+    return path, ResultFile(path, {**attrs, "sample": sample.report}, key=run_key(settings), settings=settings,
+                            resume=resume, checkpoint_s=checkpoint_s)
 
 
 def finish(kind: str, sample: Sample, state, results: list[StageResult], summary_: dict, sigma3_MPa: float,
@@ -212,6 +238,8 @@ def run(
     joint_sets=(),
     joint_sides_checking: bool = True,
     equilibrium_tol: float | None = None,
+    resume: bool = True,
+    checkpoint_s: float | None = CHECKPOINT_S,
 ) -> LabResult:
     """Run one compression test on ``sample`` and return its result (written to ``out`` if given).
 
@@ -230,6 +258,10 @@ def run(
     down as the load stiffens the joints (checked between chunks, ``TimestepRule``); a
     fixed ``dt`` is refused (``TimestepError``) once above the critical timestep.
     The summary says how the loading ended (``end_reason``) and ``peak_reached``.
+
+    Result file: ``result_path`` (the settings' run key in the name; ``run_settings``),
+    locked while the test runs (``results.ResultLocked`` for a second writer); a run killed
+    before the end resumes from its checkpoint (``resume``; every ``checkpoint_s`` s).
     """
     sigma2_MPa = sigma3_MPa if sigma2_MPa is None else sigma2_MPa
     s3, s2 = sigma3_MPa * 1e6, sigma2_MPa * 1e6
@@ -242,16 +274,54 @@ def run(
     stages = stages_for(kind, s3, s2, strain_rate, drop_to, strain_limit, eq)
     t0 = time.perf_counter()
     joint_sets = as_joint_sets(joint_sets)
-    state, model, dt = prepare(sample, params, dtype, dt, dt_safety, joint_sets, joint_sides_checking)
-    if record_every is None:
-        record_every = measure.record_interval(0.01 / (strain_rate * dt), ROWS_PER_PERCENT)
-    path, rf = result_file(out, kind, sample, params, sigma3_MPa, sigma2_MPa, dt, strain_rate,
-                           joint_sets, joint_sides_checking)
-    prog = Progress(progress, 0)
-    state, results = run_stages(state, model, stages, record_every, chunk_records, prog, rf, timestep=rule)
-    prog.close()
-    return finish(kind, sample, state, results, summary(kind, results[-1], s3, s2), sigma3_MPa, sigma2_MPa,
-                  t0, dt, strain_rate, path, rf, joint_sets, joint_sides_checking)
+    settings = run_settings(kind, sample, params, sigma3_MPa, sigma2_MPa, strain_rate, joint_sets,
+                            joint_sides_checking, **timing_settings(dt_safety, dt, dtype, drop_to, strain_limit,
+                                                                    record_every, chunk_records, eq))
+    path, rf = result_file(out, settings, sample, resume, checkpoint_s)
+    try:
+        state, model, dt = prepare(sample, params, dtype, dt, dt_safety, joint_sets, joint_sides_checking)
+        check_step_budget(stages, strain_rate, dt)
+        if record_every is None:
+            record_every = measure.record_interval(0.01 / (strain_rate * dt), ROWS_PER_PERCENT)
+        prog = Progress(progress, 0)
+        state, results = run_stages(state, model, stages, record_every, chunk_records, prog, rf, timestep=rule)
+        prog.close()
+        r = finish(kind, sample, state, results, summary(kind, results[-1], s3, s2), sigma3_MPa, sigma2_MPa,
+                   t0, dt, strain_rate, path, rf, joint_sets, joint_sides_checking)
+    finally:
+        if rf is not None:
+            rf.close()
+    r.settings = settings
+    return r
+
+
+def timing_settings(dt_safety, dt, dtype, drop_to, strain_limit, record_every, chunk_records, eq) -> dict:
+    """The settings of a stage-table test beyond its loading (``run_settings``' ``rest``)."""
+    return {"dt_safety": float(dt_safety), "dt_fixed_s": None if dt is None else float(dt),
+            "dtype": jnp.dtype(dtype).name, "drop_to": float(drop_to), "strain_limit": float(strain_limit),
+            "record_every": record_every, "chunk_records": int(chunk_records),
+            "equilibrium": None if eq is None else dataclasses.asdict(eq)}
+
+
+def check_step_budget(stages, strain_rate: float, dt: float, factor: float = 10.0) -> None:
+    """Refuse a loading stage that could not reach 1 / ``factor`` of its strain limit
+    within its step limit at this timestep and rate (absurd micro-parameters: a timestep
+    far too small). One that reaches less than its whole limit ends at the step limit,
+    and a run that ends there without a peak is a failure (``NoPeak``)."""
+    for st in stages:
+        limit = getattr(st.end, "strain_limit", None)
+        if st.strain_rate[2] > 0 and limit is not None:
+            need = limit / (strain_rate * dt)
+            if need > factor * st.max_steps:
+                raise StepBudget(
+                    f"stage {st.name!r}: {100 * limit:g} % strain at --rate {strain_rate:g} 1/s needs {need:.3g} steps "
+                    f"of dt = {dt:.3g} s, over {factor:g} x the stage's limit of {st.max_steps} steps: the "
+                    f"micro-parameters give far too small a timestep (E_c_GPa / Ebar_c_GPa too high or "
+                    f"density_kg_m3 too low in --params), or raise --rate")
+
+
+class StepBudget(ValueError):
+    """A loading that cannot reach its strain limit within its step limit."""
 
 
 # --- command line (``python -m jaxdem test uniaxial|triaxial|polyaxial|biaxial``) ---------
@@ -278,9 +348,11 @@ def cli_check(args) -> None:
         raise ValueError(f"--s2 ({args.s2} MPa) must be >= --s3 ({args.s3} MPa)")
 
 
-def intact_peak(out, kind: str, s3: float, s2: float, n: int, seed: int):
-    """Peak (MPa) of a complete intact result file of the same test in ``out``, else None."""
-    s = complete_summary(Path(out) / f"{kind}_s3-{s3:g}_s2-{s2:g}_N{n}_seed{seed}.h5")
+def intact_peak(out, settings: dict):
+    """Peak (MPa) of the complete result file in ``out`` of the intact test with the same
+    settings as ``settings`` (a jointed test's: the key, so never another parameter set's
+    or rate's run), else None."""
+    s = complete_summary(result_path(out, {**settings, "joint_sets": [], "joint_sides_checking": True}))
     try:
         return None if s is None else float(s["peak_MPa"])
     except (KeyError, ValueError, TypeError):
@@ -317,6 +389,5 @@ def cli(args, params: MicroParams, dtype, out: Path) -> int:
             out=out, progress=not args.json, joint_sets=joint_sets, joint_sides_checking=not args.no_jsc)
     plots.plot(r, out / f"{Path(r.path).stem}.png")
     if joint_sets:
-        s2 = args.s3 if args.s2 is None else args.s2
-        r.summary["intact_peak_MPa"] = intact_peak(out, args.kind, args.s3, s2, sample.n_particles, args.seed)
+        r.summary["intact_peak_MPa"] = intact_peak(out, r.settings)
     return cli_report(r, args.json)

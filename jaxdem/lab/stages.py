@@ -20,15 +20,22 @@ value reaches a target) and ``AnyOf`` (the first of several that holds).
 Timestep: with a ``TimestepRule`` the runner re-checks the critical timestep between
 chunks (contacts form and joints stiffen under load) and reduces dt, or refuses a fixed
 dt (``timestep.limit_timestep``; docs/model.md §3).
+
+Resume: with a result file that checkpoints (``results.ResultFile``), ``run_stages`` saves
+the state and its position (stage, rows, end-criterion state, steps, dt) after a chunk
+every ``checkpoint_s`` seconds and when interrupted (``Interrupted``), and continues from
+the file's ``resume_point``: the same chunks follow, so the result is the uninterrupted one.
 """
 from __future__ import annotations
 
+import copy
 import enum
 import sys
 import time
 from dataclasses import dataclass, field
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
@@ -42,6 +49,14 @@ from jaxdem.timestep import TimestepRule, limit_timestep
 
 class ConfinementFailure(ValueError):
     """A stage that sets the confinement ended because the sample failed under it."""
+
+
+class NoEquilibrium(RuntimeError):
+    """A stage that sets the confinement reached its step limit before equilibrium."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C / SIGTERM during a run; the message says what was saved and how to resume."""
 
 
 class WallMode(enum.Enum):
@@ -319,7 +334,7 @@ def end_update(end, info: dict, stage: Stage, probe, row: dict) -> tuple[bool, f
 def run_stage(
     state: SimState, model: Model, stage: Stage, pos_ref: np.ndarray, record_every: int = 50,
     chunk_records: int = 10, progress: Progress | None = None, on_rows=None, result_file=None,
-    timestep: TimestepRule | None = None,
+    timestep: TimestepRule | None = None, resume: dict | None = None, save=None,
 ) -> tuple[SimState, StageResult]:
     """Run one stage to its end criterion. ``pos_ref`` (N, 3): positions that particle-fit
     strains are measured from (updated by the caller at stage starts that reset strain;
@@ -327,15 +342,21 @@ def run_stage(
     flushed when the stage ends, also by an error) and to ``on_rows(rows)`` (one-row
     arrays) if given. ``timestep``: re-check the critical timestep at the start and after
     every chunk (``limit_timestep``): a reduced dt runs the rest of the stage (the result's
-    ``dt_s`` and ``dt_changes``), a fixed one past the limit raises ``TimestepError``."""
-    if stage.modes is not None:
+    ``dt_s`` and ``dt_changes``), a fixed one past the limit raises ``TimestepError``.
+    ``resume``: a saved position in this stage (``state`` is the saved one); ``save(state,
+    rows, end_info, steps, changes, dt)``: called after every chunk (see ``run_stages``)."""
+    if stage.modes is not None and resume is None:
         state = apply_stage_walls(state, stage)
     probe = (stage.probe or WallRows)(state, stage, pos_ref)
     rows: dict[str, list] = {k: [] for k in getattr(probe, "fields", ())}
     info = {"steps": 0, "stop": False, "reason": "", "model": None}
     end_info: dict = {}
     changes: list = []
-    if timestep is not None:
+    if resume is not None:
+        rows.update({k: list(v) for k, v in resume["rows"].items()})
+        end_info, changes, info["steps"] = copy.deepcopy(resume["end_info"]), list(resume["changes"]), resume["steps"]
+        model = model.replace(dt=jnp.asarray(resume["dt"], model.dt.dtype))
+    elif timestep is not None:
         new, _ = limit_timestep(state, model, timestep)
         if new is not model:
             model = new
@@ -354,12 +375,17 @@ def run_stage(
         if progress is not None:
             progress.update(stage.name, info["steps"], frac)
         info["stop"], info["reason"] = done, why if done else ""
+        stop = done
         if not done and timestep is not None:
             new, _ = limit_timestep(s, model, timestep)
             if new is not model:  # stop this run; the stage goes on with the smaller dt
                 info["model"] = new
-                return True
-        return done
+                stop = True
+        if save is not None and not done:
+            nxt = info["model"] or model
+            pending = changes + ([(int(s.step), float(nxt.dt))] if info["model"] is not None else [])
+            save(s, rows, end_info, info["steps"], pending, float(nxt.dt))
+        return stop
 
     try:
         while True:
@@ -386,19 +412,47 @@ def run_stages(state: SimState, model: Model, stages, record_every: int, chunk_r
     """Run ``stages`` one after the other (strains of the particle fit measured from the
     start of the last stage that resets them), each with the timestep the one before
     ended with (``timestep``: see ``run_stage``). Every stage but the last must end by its
-    criterion (``require_end``), else RuntimeError. Returns (state, [StageResult])."""
+    criterion (``require_end``), else NoEquilibrium. Checkpoints and resume: see the
+    module. Returns (state, [StageResult])."""
     results: list[StageResult] = []
     pos_ref = np.asarray(state.particles.pos)
-    for k, stage in enumerate(stages):
-        if stage.reset_strain:
-            pos_ref = np.asarray(state.particles.pos)
-        state, res = run_stage(state, model, stage, pos_ref, record_every, chunk_records, progress,
-                               result_file=result_file, timestep=timestep)
-        results.append(res)
-        if res.dt_changes:
-            model = model.replace(dt=jnp.asarray(res.dt_s, model.dt.dtype))
-        if require_end and res.ended_by == "max_steps" and k < len(stages) - 1:
-            raise RuntimeError(f"stage {stage.name!r} did not reach equilibrium in {stage.max_steps} steps")
+    point = getattr(result_file, "resume_point", None)
+    start, saved = 0, {}
+    if point is not None:
+        state = jax.tree_util.tree_map(jnp.asarray, point["state"])
+        results, pos_ref, start = list(point["results"]), point["pos_ref"], point["stage_index"]
+
+    def position(p):  # a saved position as the checkpoint holds it
+        cur = {c: np.asarray(v[:p["counts"][c]]) for c, v in p["rows"].items()}
+        done = {r.name: r.rows for r in results}
+        return {"state": p["state"], "stage_index": p["k"], "results": list(results), "pos_ref": p["pos_ref"],
+                "stage": {"rows": cur, "end_info": p["end_info"], "steps": p["steps"], "changes": p["changes"],
+                          "dt": p["dt"]},
+                "file_rows": {**done, stages[p["k"]].name: cur}}
+
+    def save(s, rows, end_info, steps, changes, dt):
+        saved.update(state=s, rows=rows, counts={c: len(v) for c, v in rows.items()}, k=k, pos_ref=pos_ref,
+                    end_info=copy.deepcopy(end_info), steps=steps, changes=list(changes), dt=dt)
+        if result_file.checkpoint_due():
+            result_file.save_checkpoint(position(saved))
+
+    can_save = getattr(result_file, "checkpoint_s", None) is not None
+    try:
+        for k, stage in enumerate(stages):
+            if k < start:
+                continue
+            resume = point["stage"] if point is not None and k == start else None
+            if stage.reset_strain and resume is None:
+                pos_ref = np.asarray(state.particles.pos)
+            state, res = run_stage(state, model, stage, pos_ref, record_every, chunk_records, progress,
+                                   result_file=result_file, timestep=timestep, resume=resume,
+                                   save=save if can_save else None)
+            saved.clear()
+            results.append(res)
+            if res.dt_changes:
+                model = model.replace(dt=jnp.asarray(res.dt_s, model.dt.dtype))
+            if require_end and res.ended_by == "max_steps" and k < len(stages) - 1:
+                raise NoEquilibrium(f"stage {stage.name!r} did not reach equilibrium in {stage.max_steps} steps")
         if res.reason == "collapse" and k < len(stages) - 1:
             last = {key: v[-1] for key, v in res.rows.items()}
             limit = 100 * getattr(stage.end, "strain_limit", np.nan)
@@ -407,4 +461,11 @@ def run_stages(state: SimState, model: Model, stages, record_every: int, chunk_r
                 f"{np.round(100 * last['wall_strain'], 2).tolist()} %, past {limit:g} %, at "
                 f"stresses {np.round(last['stress_Pa'] / 1e6, 3).tolist()} MPa, step {last['step']}): the "
                 f"confinement is above the sample's strength")
+    except KeyboardInterrupt:
+        if not (can_save and saved):
+            raise
+        result_file.save_checkpoint(position(saved))
+        raise Interrupted(f"interrupted at step {int(saved['state'].step)}: the rows so far are in "
+                          f"{result_file.partial} and a checkpoint in {result_file.checkpoint_path}; "
+                          f"run the same command again to resume") from None
     return state, results
