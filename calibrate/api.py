@@ -11,7 +11,6 @@ place of the lab tests (cheap studies of the optimisers; the test suite does so)
 """
 from __future__ import annotations
 
-import json
 import sys
 import time
 from dataclasses import dataclass
@@ -25,6 +24,7 @@ from calibrate.optimise import METHODS, RUNNERS, Result
 from calibrate.space import Space, parse_space
 from calibrate.targets import PROPERTIES, Target, default_targets, parse_targets, read_toml
 from jaxdem.params import MicroParams, dump_toml
+from jaxdem.provenance import dumps, write_text_atomic
 
 
 @dataclass(frozen=True)
@@ -121,10 +121,10 @@ def calibrate(problem: Problem, method: str = "gd", particles: int = 2000, seeds
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         params_file = out / "params.toml"
-        params_file.write_text(params_header(report, desc) + dump_toml(params))
+        write_text_atomic(params_file, params_header(report, desc) + dump_toml(params))
         report["params_file"] = str(params_file)
         report["history_file"] = str(hist_path)
-        (out / "report.json").write_text(json.dumps(report, indent=1))
+        write_text_atomic(out / "report.json", dumps(report, indent=1) + "\n")
     return Calibration(result, params, report, params_file, hist_path)
 
 

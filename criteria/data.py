@@ -17,6 +17,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdem.provenance import atomic_path
+
 __all__ = ["StrengthData", "COLUMNS", "INTACT_COLUMNS", "make", "load", "save", "validate"]
 
 COLUMNS = ("sigma1_MPa", "sigma2_MPa", "sigma3_MPa", "sigma_I_MPa", "sigma_c_MPa", "F11", "F22", "F33")
@@ -209,6 +211,13 @@ def save(data: StrengthData, path: str | os.PathLike) -> None:
     cols = {name: np.asarray(getattr(data, f)) / (_MPA if f.startswith("sigma") else 1.0)
             for f, name in zip(_FIELDS, COLUMNS)}
     ext = os.path.splitext(path)[1].lower()
+    if ext not in (".csv", ".h5", ".hdf5"):
+        raise ValueError(f"{path}: unknown extension {ext!r} (use .csv, .h5 or .hdf5)")
+    with atomic_path(path) as tmp:  # a reader sees the old file or the new one
+        _write(cols, data, tmp, ext)
+
+
+def _write(cols, data, path, ext) -> None:
     if ext == ".csv":
         with open(path, "w", newline="") as fh:
             w = csv.writer(fh)
@@ -222,5 +231,3 @@ def save(data: StrengthData, path: str | os.PathLike) -> None:
                 fh[c] = cols[c]
             if data.system:
                 fh["system"] = np.array(data.system, dtype=h5py.string_dtype())
-    else:
-        raise ValueError(f"{path}: unknown extension {ext!r} (use .csv, .h5 or .hdf5)")

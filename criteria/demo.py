@@ -5,7 +5,6 @@ is a simulation or a lab result.
 """
 from __future__ import annotations
 
-import json
 import math
 import os
 import time
@@ -16,6 +15,7 @@ from criteria import data as cdata
 from criteria import directional, fit, intact, plots, rockmass, synthetic
 from criteria.fracture_tensor import fracture_tensor
 from criteria.joints import parse_system
+from jaxdem.provenance import dumps, write_text_atomic
 
 __all__ = ["run"]
 
@@ -77,8 +77,7 @@ def run(out_dir: str = "results/criteria_demo", noise: float = 0.02, seed: int =
                         "weakest_plunge_deg": math.degrees(weak.plunge)},
         "seconds": time.perf_counter() - t0,
     }
-    with open(os.path.join(out_dir, "summary.json"), "w") as fh:
-        json.dump(fit.jsonable(summary), fh, indent=2, allow_nan=False)
+    write_text_atomic(os.path.join(out_dir, "summary.json"), dumps(summary, indent=2) + "\n")
 
     log("criteria demo -- SYNTHETIC DATA (made from known criteria plus noise; not simulation or lab results)")
     log(f"  intact: {intact_db.n} tests, Modified Lade fitted by gradient descent: "

@@ -4,6 +4,7 @@ lower-hemisphere equal-area map of directional strength. Each takes an optional 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import matplotlib
 
@@ -12,12 +13,15 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from criteria.fit import FitResult  # noqa: E402
+from jaxdem.provenance import atomic_path  # noqa: E402
 
 __all__ = ["predicted_vs_observed", "r2_slices", "strength_vs_sigma2", "stereonet", "save"]
 
 
 def save(fig, path) -> None:
-    fig.savefig(path, dpi=120, bbox_inches="tight")
+    path = Path(path)
+    with atomic_path(path) as tmp:  # a reader never sees half a PNG
+        fig.savefig(tmp, dpi=120, bbox_inches="tight", format=path.suffix.lstrip(".") or "png")
     plt.close(fig)
 
 

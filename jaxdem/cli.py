@@ -21,6 +21,7 @@ from jaxdem.lab.compression import DEFAULT_STRAIN_RATE, cli_sample
 from jaxdem.lab.macro import CONFINEMENT_RULES, confinements_MPa, macro_properties
 from jaxdem.lab.options import RATE, TEST_OPTIONS, positive_float, positive_int
 from jaxdem.params import MicroParams, load_toml
+from jaxdem.provenance import dumps, write_text_atomic
 
 
 class _Parser(argparse.ArgumentParser):
@@ -69,9 +70,9 @@ def _lab(args) -> int:
     plots.plot(poly, out / f"{Path(poly.path).stem}.png")
     criteria_main(["demo", "--out", str(out / "criteria_demo")])
     summary = {"macro": props, "polyaxial": poly.summary, "out": str(out)}
-    (out / "demo_summary.json").write_text(json.dumps(summary, indent=1))
+    write_text_atomic(out / "demo_summary.json", dumps(summary, indent=1) + "\n")
     if quiet:
-        print(json.dumps(summary))
+        print(dumps(summary))
     else:
         print("\nmacro properties of the sample (lab mean in brackets, docs/model.md §10):")
         lab = {"UCS_MPa": 5.78, "tensile_MPa": 1.23, "E_GPa": 1.07, "nu": 0.20, "cohesion_MPa": 1.9, "friction_deg": 24}

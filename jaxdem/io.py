@@ -24,6 +24,7 @@ import h5py
 import numpy as np
 
 from jaxdem import __version__
+from jaxdem.provenance import atomic_path
 from jaxdem.sample import Sample
 
 SAMPLE_FORMAT = "jaxdem-sample"
@@ -31,9 +32,7 @@ SAMPLE_FORMAT = "jaxdem-sample"
 
 def save_sample(path, sample: Sample) -> Path:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with h5py.File(tmp, "w") as f:
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:  # a crash never leaves a half-written sample
         f.attrs["format"] = SAMPLE_FORMAT
         f.attrs["version"] = __version__
         f.attrs["seed"] = int(sample.seed)
@@ -46,7 +45,6 @@ def save_sample(path, sample: Sample) -> Path:
         f["bonds/j"] = np.asarray(sample.bond_j, np.int32)
         f["bonds/score"] = np.asarray(sample.bond_score, np.float64)
         f["bonds/score_cohesion"] = np.asarray(sample.bond_score_cohesion, np.float64)
-    tmp.replace(path)  # atomic: a crash never leaves a half-written sample
     return path
 
 

@@ -16,6 +16,7 @@ from matplotlib.figure import Figure
 
 from jaxdem.lab import measure
 from jaxdem.lab.results import JointTestResult, LabResult
+from jaxdem.provenance import atomic_path
 
 
 def save_figure(fig, path) -> Path:
@@ -23,8 +24,8 @@ def save_figure(fig, path) -> Path:
     figure is closed too); returns the path."""
     fig.tight_layout()
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp:  # a reader never sees half a PNG
+        fig.savefig(tmp, dpi=110, format=path.suffix.lstrip(".") or "png")
     plt.close(fig)
     return path
 
