@@ -10,11 +10,11 @@ table (target, achieved, error, the paper's PFC3D value) or, with --json, one ob
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 from calibrate.optimise import METHODS
 from jaxdem.lab.options import positive_float, positive_int
+from jaxdem.provenance import dumps
 
 
 class _Parser(argparse.ArgumentParser):
@@ -61,6 +61,14 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = parser().parse_args(argv)
+    from jaxdem.failures import cli_call
+
+    resume = (f"the evaluations so far are in {args.out}/history.h5; run the same command again to resume"
+              if args.out else "nothing was saved (no --out)")
+    return cli_call("calibrate", lambda: _main(args), interrupted=resume)
+
+
+def _main(args) -> int:
     from calibrate import api
     try:
         problem = api.load_problem(args.targets)
@@ -76,7 +84,7 @@ def main(argv=None) -> int:
         return 2
     rep = cal.report
     if args.json:
-        print(json.dumps({"properties": {n: {k: p[k] for k in ("target", "achieved", "error_pct", "paper_PFC3D", "met")}
+        print(dumps({"properties": {n: {k: p[k] for k in ("target", "achieved", "error_pct", "paper_PFC3D", "met")}
                                          for n, p in rep["properties"].items()},
                           "evaluations": rep["evaluations"], "simulated_tests": rep["simulated_tests"],
                           "wall_s": rep["wall_s"], "params_file": rep["params_file"], "stopped": rep["stopped"],

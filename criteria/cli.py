@@ -5,7 +5,6 @@ Bad input anywhere exits with status 2 and one line on stderr.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 
@@ -13,6 +12,7 @@ from criteria import data as cdata
 from criteria import fit, intact, rockmass
 from criteria.fracture_tensor import fracture_tensor, principal_components
 from criteria.joints import JointSet, parse_orientation
+from jaxdem.provenance import dumps
 
 __all__ = ["main"]
 
@@ -83,7 +83,7 @@ def _tensor(a) -> int:
     F11, F22, F33 = (float(x) for x in principal_components(F))
     rows = [[float(x) for x in row] for row in F.tolist()]
     if a.json:
-        print(json.dumps({"F": rows, "F11": F11, "F22": F22, "F33": F33}))
+        print(dumps({"F": rows, "F11": F11, "F22": F22, "F33": F33}))
     else:
         print(f"fracture tensor of {' + '.join(a.set)} ({a.count} joints per set, spacing {a.spacing:g} mm, "
               f"{'persistent' if radius is None else f'discs r = {a.radius:g} mm'}) in a {a.edge:g} mm cube")
@@ -105,13 +105,17 @@ def _fit(a, intact_fit: bool) -> int:
         out["gd"] = fit.fit_gd(c, data, starts=a.starts, seed=a.seed)
     if a.method in ("grid", "both"):
         out["grid"] = fit.fit_grid(c, data, points=points, refine=refine)
+    for k, r in out.items():  # the loader refuses data without spread; this is the backstop
+        if not math.isfinite(r.r2):
+            raise ValueError(f"{a.data}: the {k} fit of {c.name} has R^2 = {r.r2} (undefined): the data cannot "
+                             f"be fitted (no spread in sigma1_MPa, or values that overflow)")
     if a.json:
         obj = {k: v.to_json() for k, v in out.items()}
         if len(out) == 2:
             obj["difference"] = fit.compare(out["gd"], out["grid"])
         else:
             obj = next(iter(obj.values()))
-        print(json.dumps(fit.jsonable(obj), allow_nan=False))
+        print(dumps(obj))
         return 0
     print(f"{c.name} fitted to {data.n} tests from {a.data}")
     for k, r in out.items():

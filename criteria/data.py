@@ -110,6 +110,27 @@ def validate(arrays: dict[str, np.ndarray], source: str, rows: Sequence[int] | N
             fail(f, bad[0], what)
 
 
+MAX_STRESS_MPA = 1e5  # 100 GPa: no rock strength; squared residuals of such values overflow a fit
+
+
+def fit_usable(arrays: dict[str, np.ndarray], source: str, rows: Sequence[int] | None = None) -> None:
+    """Refuse data a fit cannot use (R^2 would be nan): stresses beyond ``MAX_STRESS_MPA``
+    and fewer than two distinct sigma1_MPa values (no spread: R^2 = 1 - SS_res / SS_tot
+    is undefined)."""
+    for f, name in (("sigma1", "sigma1_MPa"), ("sigma2", "sigma2_MPa"), ("sigma3", "sigma3_MPa"),
+                    ("sigma_I", "sigma_I_MPa"), ("sigma_c", "sigma_c_MPa")):
+        bad = np.flatnonzero(np.abs(arrays[f]) > MAX_STRESS_MPA * _MPA)
+        if bad.size:
+            i = bad[0]
+            raise ValueError(f"{source}: row {i + 1 if rows is None else rows[i]}, column {name}: value "
+                             f"{arrays[f][i] / _MPA:g} is above {MAX_STRESS_MPA:g} MPa (no rock strength; a fit "
+                             f"would overflow)")
+    s1 = arrays["sigma1"] / _MPA
+    if np.unique(s1).size < 2:
+        raise ValueError(f"{source}: sigma1_MPa has no spread ({s1.size} row(s), all {s1[0]:g} MPa): R^2 is "
+                         f"undefined; a fit needs at least two different strengths")
+
+
 def _from_columns(columns: dict[str, list], system: list[str] | None, path: str, rows=None):
     n = len(next(iter(columns.values()))) if columns else 0
     if n == 0:
@@ -125,13 +146,21 @@ def _from_columns(columns: dict[str, list], system: list[str] | None, path: str,
     for f in ("F11", "F22", "F33"):
         arrays.setdefault(f, np.zeros(n))
     validate(arrays, path, rows)
+    fit_usable(arrays, path, rows)
     return StrengthData(**{k: jnp.asarray(arrays[k]) for k in _FIELDS},
                         system=tuple(system) if system else (), source=path)
 
 
 def _load_csv(path: str, required) -> StrengthData:
-    with open(path, newline="") as fh:
-        rows = list(csv.reader(fh))
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            rows = list(csv.reader(fh))
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path}: not UTF-8 text (byte {e.start}: {e.reason}); a CSV of numbers is") from None
+    except csv.Error as e:
+        raise ValueError(f"{path}: not a CSV file ({e})") from None
+    except OSError as e:
+        raise ValueError(f"{path}: cannot read ({e.strerror})") from None
     if not rows:
         raise ValueError(f"{path}: empty file (need a header row with {', '.join(required)})")
     header = [h.strip() for h in rows[0]]

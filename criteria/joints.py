@@ -28,6 +28,11 @@ __all__ = [
 _ORIENTATION = re.compile(r"^\s*(\d+(?:\.\d*)?)\s*/\s*(\d+(?:\.\d*)?)\s*$")
 
 
+# Joints per set: a lab sample is a few tens of joint spacings across, so planes beyond this
+# many lie outside it and only cost (issue 15: 100,000 stalled the cut; 10^8 exhausted the
+# tensor's memory).
+MAX_COUNT = 10_000
+
 @dataclasses.dataclass(frozen=True)
 class JointSet:
     """One set of parallel planar joints (hashable, so usable as static jit metadata).
@@ -55,6 +60,9 @@ class JointSet:
             raise ValueError(f"JointSet: spacing {s!r} m must be a finite number > 0")
         if isinstance(self.count, bool) or not isinstance(self.count, int) or self.count < 1:
             raise ValueError(f"JointSet: count {self.count!r} must be an integer >= 1")
+        if self.count > MAX_COUNT:
+            raise ValueError(f"JointSet: count {self.count} is above the limit of {MAX_COUNT} joints per set "
+                             f"(each joint is a plane cut through every bond and summed over the box; more do not fit)")
         r = self.radius_m
         if r is not None and (not isinstance(r, (int, float)) or not (r > 0.0 and math.isfinite(r))):
             raise ValueError(f"JointSet: disc radius {r!r} m must be a finite number > 0 (or None for persistent)")

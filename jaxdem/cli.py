@@ -1,4 +1,5 @@
-"""Command line: ``python -m jaxdem bench|test|macro|demo ...``. Bad input exits with status 2 and one line.
+"""Command line: ``python -m jaxdem bench|test|macro|demo ...``. Bad input exits with status 2 and one line;
+a run-time failure is one line with its own status (``jaxdem.failures``; README, "Exit status").
 
 ``test`` runs one lab test; its kinds and options come from the lab registry
 (``jaxdem.lab.registry``). Joint tests (docs/joints.md): ``test direct-shear --normal MPa
@@ -8,18 +9,20 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 import jax.numpy as jnp
+import numpy as np
 
 from criteria.cli import main as criteria_main
 from jaxdem.bench import bench
+from jaxdem.failures import cli_call
 from jaxdem.lab import plots, registry
 from jaxdem.lab.compression import DEFAULT_STRAIN_RATE, cli_sample
 from jaxdem.lab.macro import CONFINEMENT_RULES, confinements_MPa, macro_properties
-from jaxdem.lab.options import RATE, TEST_OPTIONS, positive_float, positive_int
+from jaxdem.lab.options import (RATE, TEST_OPTIONS, check_particles, positive_float, positive_int,
+                                writable_folder)
 from jaxdem.params import MicroParams, load_toml
 from jaxdem.provenance import dumps, write_text_atomic
 
@@ -45,11 +48,31 @@ def _confinements(text: str):
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
+# A stress of this fraction of the contact moduli strains the sample by ~10 %: beyond any lab
+# test, and the engine blows up (issue 15: --s3 1e9, --normal 1e6 MPa).
+STRESS_LIMIT_OF_MODULUS = 0.1
+
+
+def check_stresses(args, params: MicroParams) -> None:
+    """Refuse stress options above ``STRESS_LIMIT_OF_MODULUS`` x the smaller contact modulus."""
+    limit = STRESS_LIMIT_OF_MODULUS * min(params.E_c, params.Ebar_c) / 1e6
+    for flag in ("s3", "s2", "normal", "max_stress"):
+        for v in np.atleast_1d(getattr(args, flag, None) if getattr(args, flag, None) is not None else []):
+            if v > limit:
+                raise ValueError(f"--{flag.replace('_', '-')} {v:g} MPa is above {STRESS_LIMIT_OF_MODULUS:g} x the "
+                                 f"contact modulus min(E_c_GPa, Ebar_c_GPa) = {limit:g} MPa (strains past 10 %): "
+                                 f"lower it, or give stiffer rock in --params")
+
+
 def _lab(args) -> int:
     # Every argument is checked before the (possibly minutes-long) sample genesis.
     if args.cmd == "test":
         registry.check_options(args.kind, args)
+    if args.particles is not None:
+        check_particles(args.particles)
+    writable_folder(args.out)
     params = load_toml(args.params) if args.params else MicroParams()
+    check_stresses(args, params)
     dtype = {"float64": jnp.float64, "float32": jnp.float32}[args.dtype]
     out = Path(args.out)
     if args.cmd == "test":
@@ -62,7 +85,7 @@ def _lab(args) -> int:
     for r in results:
         plots.plot(r, out / f"{Path(r.path).stem}.png")
     if args.cmd == "macro":
-        print(json.dumps(props) if quiet else "\n".join(f"{k}: {v}" for k, v in props.items()))
+        print(dumps(props) if quiet else "\n".join(f"{k}: {v}" for k, v in props.items()))
         return 0
     # demo: the macro properties plus a polyaxial test at (sigma_2, sigma_3) = (0.4, 0.2) UCS.
     ucs = props["UCS_MPa"]
@@ -125,18 +148,18 @@ def main(argv=None) -> int:
                             + CONFINEMENT_RULES["lab"] + "), ucs-ratio (" + CONFINEMENT_RULES["ucs-ratio"]
                             + ") or MPa values separated by commas, e.g. 0.5,1,1.5")
     args = ap.parse_args(argv)
-    try:
-        if args.cmd == "bench":
-            r = bench(args.particles, args.steps, args.dtype, args.packing, args.dt, args.platen_velocity, args.seed)
-            if args.json:
-                print(json.dumps(r))
-            else:
-                print(f"{r['particles']} particles, {r['bonds']} bonds, {r['contacts']} contact slots used, "
-                      f"{r['steps']} steps ({r['dtype']}, {r['device']}): compile+warm-up {r['compile_s']:.2f} s, "
-                      f"run {r['run_s']:.2f} s, {r['particle_steps_per_s']:.3g} particle-steps/s")
-        elif args.cmd in ("test", "macro", "demo"):
-            return _lab(args)
-    except (ValueError, FileNotFoundError, KeyError) as e:
-        print(f"jaxdem: error: {e}", file=sys.stderr)
-        return 2
-    return 0
+    return cli_call("jaxdem", lambda: _command(args))
+
+
+def _command(args) -> int:
+    if args.cmd == "bench":
+        check_particles(args.particles)
+        r = bench(args.particles, args.steps, args.dtype, args.packing, args.dt, args.platen_velocity, args.seed)
+        if args.json:
+            print(dumps(r))
+        else:
+            print(f"{r['particles']} particles, {r['bonds']} bonds, {r['contacts']} contact slots used, "
+                  f"{r['steps']} steps ({r['dtype']}, {r['device']}): compile+warm-up {r['compile_s']:.2f} s, "
+                  f"run {r['run_s']:.2f} s, {r['particle_steps_per_s']:.3g} particle-steps/s")
+        return 0
+    return _lab(args)

@@ -148,12 +148,16 @@ def load_toml(path) -> MicroParams:
     """
     path = params_path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         names = ", ".join(shipped_params()) or "none"
         raise ValueError(f"{path}: parameter file not found (shipped names: {names})") from None
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"{path}: not valid TOML ({e})") from None
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path}: not UTF-8 text (byte {e.start}: {e.reason}); a TOML file is") from None
+    except OSError as e:  # a folder, no permission
+        raise ValueError(f"{path}: cannot read the parameter file ({e.strerror})") from None
     unknown_sections = set(data) - set(_SECTIONS)
     if unknown_sections:
         raise ValueError(f"{path}: unknown section(s) {sorted(unknown_sections)}; expected [rock] and/or [joint]")

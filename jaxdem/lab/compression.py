@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import json
 import sys
 import time
 from pathlib import Path
@@ -34,7 +33,7 @@ from jaxdem import genesis
 from jaxdem.sample import Sample
 from jaxdem.joints import as_joint_sets
 from jaxdem.lab import measure, plots
-from jaxdem.lab.results import CHECKPOINT_S, LabResult, ResultFile, complete_summary
+from jaxdem.lab.results import CHECKPOINT_S, LabResult, NoResult, ResultFile, complete_summary
 from jaxdem.lab.samples import SAMPLE_CACHE, cached_sample
 from jaxdem.lab.stages import Equilibrium, PostPeak, Progress, Stage, StageResult, WallMode, run_stages
 from jaxdem.params import MicroParams
@@ -120,17 +119,23 @@ def summary(kind: str, loading: StageResult, sigma3: float, sigma2: float) -> di
     lat = lat_src[:, lat_axes].mean(1)
     dev = s1 - s1[0] if len(s1) else s1
     kp, peak = measure.peak(s1)
+    undefined = {}  # why a value is null (strict JSON)
     try:
         e_mod, _ = measure.secant_modulus(dev, ax, 0.5)
-    except ValueError:
-        e_mod = float("nan")
+    except ValueError as e:
+        e_mod, undefined["E_GPa"] = float("nan"), " ".join(str(e).split())
     try:
         nu = measure.poisson_ratio(ax, lat, dev)
-    except ValueError:
-        nu = float("nan")
+    except ValueError as e:
+        nu, undefined["nu"] = float("nan"), " ".join(str(e).split())
     out = {"peak_MPa": peak / 1e6, "E_GPa": e_mod / 1e9, "nu": nu, "strain_at_peak": float(ax[kp]),
            "E_definition": "secant of the deviator stress at 50 % of its peak"}
     out.update(cracks(r, kp))
+    for k in ("E_GPa", "nu"):
+        if not np.isfinite(out[k]):
+            undefined.setdefault(k, "not finite")
+    if undefined:
+        out["undefined"] = undefined
     out.update({"sigma2_reached_MPa": float(sig[0, 1] / 1e6) if kind != "biaxial" else None,
                 "sigma3_reached_MPa": float(sig[0, 0] / 1e6)})
     if kind == "biaxial":
@@ -205,6 +210,7 @@ def finish(kind: str, sample: Sample, state, results: list[StageResult], summary
         "dt_reductions": int(sum(len(r.dt_changes) for r in results)),
         "result_file": str(path) if path else None,
     })
+    summary_["failure"] = failure(summary_)
     if joint_sets:
         ft = np.asarray(fracture_tensor(joint_sets, sample.box_lo, sample.box_hi))
         summary_.update({
@@ -354,7 +360,7 @@ def intact_peak(out, settings: dict):
     or rate's run), else None."""
     s = complete_summary(result_path(out, {**settings, "joint_sets": [], "joint_sides_checking": True}))
     try:
-        return None if s is None else float(s["peak_MPa"])
+        return None if s is None or s.get("failure") else float(s["peak_MPa"])
     except (KeyError, ValueError, TypeError):
         return None
 
@@ -368,17 +374,38 @@ def cli_sample(args) -> Sample:
     return cached_sample(args.particles, args.seed)
 
 
+def failure(s: dict) -> str | None:
+    """Why a finished stage-table test has no result (None: it has one): it reached its
+    step limit without a peak, measured no load, or its E is undefined."""
+    if s.get("end_reason") == "max_steps":
+        strain = s["strain_rate_per_s"] * s["steps"] * s["dt_final_s"]
+        return (f"the loading reached its step limit ({s['steps']} steps of dt = {s['dt_final_s']:.3g} s, about "
+                f"{100 * strain:.2g} % strain at {s['strain_rate_per_s']:g} 1/s) without a peak: the "
+                f"micro-parameters give too small a timestep (E_c_GPa / Ebar_c_GPa too high or density_kg_m3 "
+                f"too low in --params), or raise --rate")
+    peak = s.get("peak_MPa")
+    if peak is None or not np.isfinite(peak) or peak <= 0:
+        return f"no load was measured (peak {peak} MPa): the sample carries none (too few particles or bonds?)"
+    e = s.get("E_GPa", 0.0)
+    if e is not None and not np.isfinite(e) and "E_GPa" in s.get("undefined", {}):
+        return f"E is undefined ({s['undefined']['E_GPa']}): too few rows before the peak (more --particles or a lower --rate)"
+    return None
+
+
 def cli_report(r: LabResult, quiet: bool) -> int:
-    """Print a stage-table test's summary (one JSON object with --json)."""
+    """Print a stage-table test's summary (one strict JSON object with --json); a test
+    without a result (``failure``) then raises NoResult."""
+    s = r.summary
     if quiet:
-        print(json.dumps(r.summary))
+        print(dumps(s))
     else:
-        s = r.summary
         print(f"{s['test']}: peak {s['peak_MPa']:.3f} MPa, E {s['E_GPa']} GPa, nu {s['nu']}, "
               f"{s['steps']} steps in {s['wall_s']:.1f} s -> {s['result_file']}")
-        if s.get("peak_reached") is False:
-            print(f"warning: the peak was not reached (the test ended by {s['end_reason']}); peak_MPa is the "
-                  f"largest stress so far", file=sys.stderr)
+    if s.get("failure"):
+        raise NoResult(f"{s['test']}: {s['failure']} (rows in {s['result_file']})")
+    if s.get("peak_reached") is False:
+        print(f"warning: the peak was not reached (the test ended by {s['end_reason']}); peak_MPa is the "
+              f"largest stress so far", file=sys.stderr)
     return 0
 
 

@@ -18,7 +18,6 @@ moves in x until the shear displacement is reached).
 """
 from __future__ import annotations
 
-import json
 import math
 import sys
 import time
@@ -33,10 +32,10 @@ from jaxdem.grips import make_grips
 from jaxdem.lab import measure, plots
 from jaxdem.lab.compression import sample_digest
 from jaxdem.lab.results import JointTestResult, ResultFile
-from jaxdem.provenance import run_key
+from jaxdem.provenance import dumps, run_key
 from jaxdem.lab.samples import (DEFAULT_D_MIN_M, SAMPLE_CACHE, SHEAR_SIZE_M, cached_cylinder, cylinder_geometry,
                                 mid_joint)
-from jaxdem.lab.stages import Hold, Progress, Reach, Stage, run_stage
+from jaxdem.lab.stages import Hold, NoEquilibrium, Progress, Reach, Stage, run_stage
 from jaxdem.params import MicroParams
 from jaxdem.timestep import TimestepRule, critical_timestep, limit_timestep
 
@@ -190,7 +189,7 @@ def direct_shear(
                    reset_strain=True, probe=probe)
     state, res_n = run_stage(state, model, normal, None, record_every, 1, prog, result_file=rf)
     if res_n.ended_by == "max_steps":
-        raise RuntimeError(f"direct shear: the normal load did not settle in {normal_max_steps} steps")
+        raise NoEquilibrium(f"direct shear: the normal load did not settle in {normal_max_steps} steps")
     # Stiffer joint contacts under load (K_n = B sigma) may lower the critical timestep.
     model, _ = limit_timestep(state, model, TimestepRule(dt_safety))
     dt = float(model.dt)
@@ -259,7 +258,7 @@ def cli(args, params: MicroParams, dtype, out: Path) -> int:
            "area": runs[0]["area"], "wall_s": sum(r["wall_s"] for r in runs),
            "result_file": [r["result_file"] for r in runs]}
     if args.json:
-        print(json.dumps(res))
+        print(dumps(res))
     else:
         for r in runs:
             print(f"sigma_n {r['normal_MPa']:g} MPa: peak {r['peak_shear_MPa']:.4f} MPa, residual "

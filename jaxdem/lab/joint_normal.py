@@ -10,7 +10,6 @@ stress, the rock's failure or a strain limit.
 """
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -24,7 +23,7 @@ from jaxdem.lab import measure, plots
 from jaxdem.lab.direct_shear import check_positive, cli_cylinder
 from jaxdem.lab.compression import sample_digest
 from jaxdem.lab.results import JointTestResult, ResultFile
-from jaxdem.provenance import run_key
+from jaxdem.provenance import dumps, run_key
 from jaxdem.lab.samples import NORMAL_SIZE_M, cylinder_geometry, mid_joint
 from jaxdem.lab.stages import AnyOf, PostPeak, Progress, Reach, Stage, WallMode, run_stage
 from jaxdem.params import MicroParams
@@ -200,7 +199,7 @@ def cli(args, params: MicroParams, dtype, out: Path) -> int:
     r = joint_normal(cyl, params, **kw)
     plots.plot(r, out / f"{r.path.stem}.png")
     if args.json:
-        print(json.dumps(r.summary))
+        print(dumps(r.summary))
     else:
         s = r.summary
         print(f"joint normal: B {s['B_per_mm']:.3g} 1/mm (R^2 {s['r2']:.4f} over {s['fit_range_MPa'][0]:.2f}-"

@@ -4,7 +4,10 @@ takes which option is said by its registry entry (``jaxdem.lab.registry``)."""
 from __future__ import annotations
 
 import argparse
+import os
+import tempfile
 from dataclasses import dataclass, field
+from pathlib import Path
 
 
 def number(name: str, kind=float, minimum: float = 0.0, strict: bool = True):
@@ -79,3 +82,32 @@ TEST_OPTIONS = {o.dest: o for o in (
     _opt("--no-jsc", action="store_true", default=False,
          help="no joint sides checking (shows interlocking): direct-shear, joint-normal, --joints"),
 )}
+
+
+def writable_folder(path, flag: str = "--out") -> Path:
+    """``path`` as a folder that exists (made if missing) and takes files, checked before
+    any work; ValueError naming the option and the path otherwise."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{flag} {path}: is a file, not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as e:
+        raise ValueError(f"{flag} {path}: cannot write there ({e.strerror})") from None
+    return path
+
+
+# Memory of a run per particle: the engine state is 0.67 kB per particle (measured, 1,000 and
+# 16,000 particles); a run's records, neighbour rebuilds and compiled buffers take ~15x that.
+BYTES_PER_PARTICLE = 10_000
+
+
+def check_particles(n: int, flag: str = "--particles") -> None:
+    """Refuse a sample that cannot fit in this machine's memory (``BYTES_PER_PARTICLE``)."""
+    total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    if n * BYTES_PER_PARTICLE > total:
+        raise ValueError(f"{flag} {n}: a run needs about {n * BYTES_PER_PARTICLE / 1e9:.3g} GB "
+                         f"({BYTES_PER_PARTICLE / 1e3:g} kB per particle), above this machine's "
+                         f"{total / 1e9:.3g} GB; the most that fit: {total // BYTES_PER_PARTICLE}")

@@ -42,6 +42,10 @@ class ResultLocked(RuntimeError):
     """Another run is writing the same result file."""
 
 
+class NoResult(RuntimeError):
+    """A run that ended without a result: no peak before the step limit, no load, E undefined."""
+
+
 class FileLock:
     """An exclusive, non-blocking ``flock`` on ``path`` (created), held until ``release``;
     the kernel drops it when the process dies, however it dies."""
