@@ -13,7 +13,7 @@ import argparse
 import sys
 
 from calibrate.optimise import METHODS
-from jaxdem.lab.options import positive_float, positive_int
+from jaxdem.lab.options import positive_float, positive_int, writable_folder
 from jaxdem.provenance import dumps
 
 
@@ -71,6 +71,8 @@ def main(argv=None) -> int:
 def _main(args) -> int:
     from calibrate import api
     try:
+        if args.out:
+            writable_folder(args.out)
         problem = api.load_problem(args.targets)
         if args.method in ("nelder-mead", "cmaes", "bo"):
             from calibrate.optimise import _baseline_import

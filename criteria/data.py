@@ -224,6 +224,8 @@ def load(path: str | os.PathLike, intact: bool = False) -> StrengthData:
     """
     path = os.fspath(path)
     required = INTACT_COLUMNS if intact else COLUMNS
+    if os.path.isdir(path):
+        raise ValueError(f"{path}: is a folder, not a data file")
     if not os.path.isfile(path):
         raise ValueError(f"{path}: no such file")
     ext = os.path.splitext(path)[1].lower()

@@ -137,6 +137,7 @@ class ResultFile:
                 f.attrs[k] = dumps(v)
         self._buffer: dict[str, list[dict]] = {}
         self._pending = 0
+        self._written = False  # any rows in the partial file (a run refused before its first row leaves none)
         self._last = self._saved = time.perf_counter()
         if self.resume_point is not None:  # the rows up to the checkpoint, as they were
             for stage, rows in self.resume_point["file_rows"].items():
@@ -195,7 +196,7 @@ class ResultFile:
                         d = g[k]
                         d.resize(d.shape[0] + v.shape[0], axis=0)
                         d[-v.shape[0]:] = v
-        self._buffer, self._pending = {}, 0
+        self._buffer, self._pending, self._written = {}, 0, True
 
     def finish(self, summary: dict) -> None:
         """Write the remaining rows, the summary and ``complete = True``; rename the file
@@ -209,7 +210,10 @@ class ResultFile:
         self.close()
 
     def close(self) -> None:
-        """Release the lock (the partial file and checkpoint stay for a resume)."""
+        """Release the lock; the partial file and checkpoint stay for a resume, unless the
+        run stopped before its first row (then nothing is left)."""
+        if self.lock.fd is not None and not self._written and not self.checkpoint_path.exists():
+            self.partial.unlink(missing_ok=True)
         self.lock.release()
 
     def __del__(self):
