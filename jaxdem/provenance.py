@@ -34,29 +34,37 @@ from jaxdem import __version__
 KEY_LENGTH = 12  # hex digits: 48 bits, no collision in any campaign this project runs
 
 
+def _plain(obj, nonfinite, strict: bool):
+    """``obj`` as plain JSON-able data; ``nonfinite(x)`` for a non-finite float; an object
+    of another type: TypeError (``strict``) or kept as it is."""
+    def rec(o):
+        if dataclasses.is_dataclass(o) and not isinstance(o, type):
+            return rec(dataclasses.asdict(o))
+        if isinstance(o, dict):
+            return {str(k): rec(v) for k, v in o.items()}
+        if isinstance(o, (list, tuple)):
+            return [rec(v) for v in o]
+        if isinstance(o, np.ndarray):
+            return rec(o.tolist())
+        if isinstance(o, (bool, np.bool_)):
+            return bool(o)
+        if isinstance(o, (int, np.integer)):
+            return int(o)
+        if isinstance(o, (float, np.floating)):
+            x = float(o)
+            return x if math.isfinite(x) else nonfinite(x)
+        if isinstance(o, Path):
+            return str(o)
+        if o is None or isinstance(o, str) or not strict:
+            return o
+        raise TypeError(f"run_key: cannot hash a {type(o).__name__} ({o!r})")
+    return rec(obj)
+
+
 def canonical(obj):
     """``obj`` as plain JSON-able data (dicts with str keys, lists, str, int, float, bool,
     None). Non-finite floats become the strings "nan", "inf", "-inf" (JSON has none)."""
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return canonical(dataclasses.asdict(obj))
-    if isinstance(obj, dict):
-        return {str(k): canonical(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [canonical(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return canonical(obj.tolist())
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        x = float(obj)
-        return x if math.isfinite(x) else repr(x)
-    if obj is None or isinstance(obj, str):
-        return obj
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"run_key: cannot hash a {type(obj).__name__} ({obj!r})")
+    return _plain(obj, repr, strict=True)
 
 
 def run_key(settings: dict, version: str = __version__) -> str:
@@ -84,22 +92,8 @@ def atomic_path(path):
 
 def jsonable(obj):
     """``obj`` with non-finite floats replaced by None, numpy scalars and arrays by Python
-    ones, tuples by lists (strict JSON)."""
-    if isinstance(obj, dict):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return jsonable(obj.tolist())
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        return float(obj) if math.isfinite(obj) else None
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
+    ones, tuples by lists, dataclasses by dicts (strict JSON)."""
+    return _plain(obj, lambda x: None, strict=False)
 
 
 def dumps(obj, indent: int | None = None) -> str:
