@@ -214,9 +214,9 @@ def last_line(err: str) -> str:
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 
 
-def start(argv, **kw):
+def start(argv, env=None):
     return subprocess.Popen([sys.executable, "-m", *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=ENV, cwd=kw.pop("cwd", None), **kw)
+                            env=env or ENV)
 
 
 def finish_(p, timeout=900):
@@ -237,7 +237,7 @@ def wait_for(pattern: str, timeout=600) -> str:
 def signal_and_resume(sig, d: Path, rows: list):
     """A run interrupted by ``sig`` once its first checkpoint exists, then the same command again."""
     argv = ["jaxdem", "test", "uniaxial", "--particles", "300", "--out", str(d)]
-    p = start(argv)
+    p = start(argv, env={**ENV, "JAXDEM_CHECKPOINT_S": "2"})  # a checkpoint every 2 s: one is there to resume from
     wait_for(str(d / "*.checkpoint.pkl"))
     p.send_signal(sig)
     code, out, err = finish_(p)
@@ -245,7 +245,8 @@ def signal_and_resume(sig, d: Path, rows: list):
     expected = {signal.SIGINT: 130, signal.SIGTERM: 143, signal.SIGKILL: -9}[sig]
     left = sorted(x.name.split("_")[-1] for x in d.iterdir())
     verdict = check(expected, code, out, err) if sig != signal.SIGKILL else ("" if code == -9 else f"status {code}")
-    rows.append((f"{name} during a run (files left: {', '.join(left)})", f"{shell(argv)}, then kill -{name[3:]}",
+    rows.append((f"{name} during a run (files left: {', '.join(left)})",
+                 f"JAXDEM_CHECKPOINT_S=2 {shell(argv)}, then kill -{name[3:]}",
                  code, last_line(err) or "(killed: no message)", verdict))
     code, out, err = finish_(start(argv))
     done = [x.name for x in d.iterdir()]

@@ -382,3 +382,17 @@ def test_data_a_fit_cannot_use_are_refused_with_the_reason(tmp_path):
     assert code == 2 and "no spread" in err and "R^2 is undefined" in err
     code, _, err = _call(criteria_cli.main, ["fit", str(huge), "--criterion", "eq13"])
     assert code == 2 and "row 2, column sigma1_MPa: value 1e+300 is above 100000 MPa" in err
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["test", "triaxial", "--s3", "1e9"], "--s3 1e+09 MPa is above 0.1 x the contact modulus"),
+    (["test", "direct-shear", "--normal", "1e6"], "--normal 1e+06 MPa is above 0.1 x the contact modulus"),
+    (["test", "uniaxial", "--particles", "100000000"], "--particles 100000000: a run needs about"),
+    (["test", "uniaxial", "--joints", "030/15", "--count", "100000", "--spacing", "0.001"],
+     "count 100000 is above the limit of 10000 joints per set"),
+])
+def test_sizes_and_stresses_that_cannot_work_are_refused_before_any_work_with_the_limit(argv, needle, tmp_path):
+    code, _, err = _call(cli.main, argv + ["--out", str(tmp_path)])
+    assert code == 2 and needle in err
+    _one_line(err, "jaxdem")
+    assert list(tmp_path.iterdir()) == []

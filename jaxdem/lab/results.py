@@ -35,7 +35,9 @@ from jaxdem.lab.stages import StageResult
 from jaxdem.provenance import atomic_path, dumps
 
 FORMAT = "jaxdem-labtest"
-CHECKPOINT_S = 30.0  # seconds between checkpoints of a running test (a killed run loses at most this)
+# Seconds between checkpoints of a running test (a killed run loses at most this);
+# JAXDEM_CHECKPOINT_S sets another.
+CHECKPOINT_S = float(os.environ.get("JAXDEM_CHECKPOINT_S", "30"))
 
 
 class ResultLocked(RuntimeError):
