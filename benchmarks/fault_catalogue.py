@@ -194,8 +194,8 @@ def check(expected, code, out, err, json_out=False) -> str:
         return "traceback"
     if code != expected:
         return f"status {code}, expected {expected}"
-    lines = [ln for ln in err.splitlines() if ln.strip() and not ln.startswith(("sample:", "warning:"))
-             and "%|" not in ln]
+    lines = [ln for ln in err.replace("\r", "\n").splitlines() if ln.strip()
+             and not ln.startswith(("sample:", "warning:")) and "%|" not in ln]
     if expected != 0 and len(lines) != 1:
         return f"{len(lines)} lines on stderr"
     if json_out:
@@ -207,7 +207,8 @@ def check(expected, code, out, err, json_out=False) -> str:
 
 
 def last_line(err: str) -> str:
-    lines = [ln.strip() for ln in err.splitlines() if ln.strip() and "%|" not in ln and not ln.startswith("sample:")]
+    lines = [ln.strip() for ln in err.replace("\r", "\n").splitlines()
+             if ln.strip() and "%|" not in ln and not ln.startswith("sample:")]
     return lines[-1] if lines else ""
 
 
@@ -215,8 +216,10 @@ ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 
 
 def start(argv, env=None):
+    # SIGINT at its default in the child: a background parent (nohup, &) passes it on ignored,
+    # and Python then installs no Ctrl-C handler.
     return subprocess.Popen([sys.executable, "-m", *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=env or ENV)
+                            env=env or ENV, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
 def finish_(p, timeout=900):

@@ -13,7 +13,7 @@ import argparse
 import sys
 
 from calibrate.optimise import METHODS
-from jaxdem.lab.options import positive_float, positive_int, writable_folder
+from jaxdem.lab.options import parse_strict, positive_float, positive_int, writable_folder
 from jaxdem.provenance import dumps
 
 
@@ -60,7 +60,7 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    args = parser().parse_args(argv)
+    args = parse_strict(parser(), argv)
     from jaxdem.failures import cli_call
 
     resume = (f"the evaluations so far are in {args.out}/history.h5; run the same command again to resume"

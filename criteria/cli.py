@@ -12,6 +12,7 @@ from criteria import data as cdata
 from criteria import fit, intact, rockmass
 from criteria.fracture_tensor import fracture_tensor, principal_components
 from criteria.joints import JointSet, parse_orientation
+from jaxdem.lab.options import parse_strict
 from jaxdem.provenance import dumps
 
 __all__ = ["main"]
@@ -135,7 +136,7 @@ def _fit(a, intact_fit: bool) -> int:
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     try:
-        a = _parser().parse_args(argv)
+        a = parse_strict(_parser(), argv)
         if a.command == "tensor":
             return _tensor(a)
         if a.command in ("fit", "intact-fit"):

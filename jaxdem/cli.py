@@ -21,7 +21,7 @@ from jaxdem.failures import cli_call
 from jaxdem.lab import plots, registry
 from jaxdem.lab.compression import DEFAULT_STRAIN_RATE, cli_sample
 from jaxdem.lab.macro import CONFINEMENT_RULES, confinements_MPa, macro_properties
-from jaxdem.lab.options import (RATE, TEST_OPTIONS, check_particles, positive_float, positive_int,
+from jaxdem.lab.options import (RATE, TEST_OPTIONS, check_particles, parse_strict, positive_float, positive_int,
                                 writable_folder)
 from jaxdem.params import MicroParams, load_toml
 from jaxdem.provenance import dumps, write_text_atomic
@@ -147,7 +147,7 @@ def main(argv=None) -> int:
                        help="triaxial sigma_3 of the cohesion / friction fit: lab (default: "
                             + CONFINEMENT_RULES["lab"] + "), ucs-ratio (" + CONFINEMENT_RULES["ucs-ratio"]
                             + ") or MPa values separated by commas, e.g. 0.5,1,1.5")
-    args = ap.parse_args(argv)
+    args = parse_strict(ap, argv)
     return cli_call("jaxdem", lambda: _command(args))
 
 

@@ -11,6 +11,8 @@ from __future__ import annotations
 import signal
 import sys
 
+from tqdm import tqdm
+
 from jaxdem.lab.results import NoResult, ResultLocked
 from jaxdem.lab.stages import ConfinementFailure, Interrupted, NoEquilibrium
 from jaxdem.run import InstabilityError
@@ -61,14 +63,15 @@ def cli_call(prog: str, fn, interrupted: str = "interrupted before anything coul
         old = None
     try:
         return fn()
-    except KeyboardInterrupt as e:
-        name = signal.Signals(got["signal"]).name
-        said = message(e) if isinstance(e, Interrupted) else interrupted
-        print(f"{prog}: {name}: {said}", file=sys.stderr)
-        return INTERRUPTED[got["signal"]]
-    except Exception as e:  # noqa: BLE001  (classified below; anything else is a bug: re-raised)
-        known = status_of(e)
-        if known is None:
+    except BaseException as e:
+        for bar in list(getattr(tqdm, "_instances", ())):  # a progress bar left open: its line ends first
+            bar.close()
+        if isinstance(e, KeyboardInterrupt):
+            said = message(e) if isinstance(e, Interrupted) else interrupted
+            print(f"{prog}: {signal.Signals(got['signal']).name}: {said}", file=sys.stderr)
+            return INTERRUPTED[got["signal"]]
+        known = status_of(e) if isinstance(e, Exception) else None
+        if known is None:  # a bug (or SystemExit): the traceback is wanted
             raise
         print(f"{prog}: error: {known[1]}", file=sys.stderr)
         return known[0]

@@ -227,6 +227,7 @@ def test_cli_intact_peak_reads_only_the_complete_file_of_the_same_settings(tmp_p
     with h5py.File(f, "a") as h:
         h.attrs["complete"] = True
     assert intact_peak(tmp_path, jointed) == 7.5
+    assert "_j030-15_" in result_path(tmp_path, jointed).name and result_path(tmp_path, jointed) != f
     # Other stresses, other parameters, another loading rate: another key, never this file.
     assert intact_peak(tmp_path, run_settings("triaxial", s, MicroParams(), 2.0, 2.0, 0.1, js, True)) is None
     assert intact_peak(tmp_path, run_settings("triaxial", s, MicroParams(friction=0.0), 1.0, 1.0, 0.1, js)) is None

@@ -396,3 +396,10 @@ def test_sizes_and_stresses_that_cannot_work_are_refused_before_any_work_with_th
     assert code == 2 and needle in err
     _one_line(err, "jaxdem")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_an_option_given_the_separator_as_its_value_is_refused():
+    # argparse takes "--rate=--" for its "--" separator and sets rate to [] unchecked (a
+    # test would then run with the default rate: found by the fuzzing above).
+    _refused(cli.main, ["test", "triaxial", "--rate=--", "--out", "/tmp"], "jaxdem")
+    _refused(criteria_cli.main, ["tensor", "--set", "030/15", "--count=--"], "criteria")

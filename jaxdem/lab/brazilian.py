@@ -244,8 +244,10 @@ def _run(disc, params, dtype, dt, dt_safety, stage, strain_limit, strain_rate, m
     if record_every is None:
         record_every = measure.record_interval(0.01 / (strain_rate * dt), ROWS_PER_PERCENT)
     prog = Progress(progress, 0)
-    state, results = run_stages(state, model, [stage], record_every, chunk_records, prog, rf)
-    prog.close()
+    try:
+        state, results = run_stages(state, model, [stage], record_every, chunk_records, prog, rf)
+    finally:
+        prog.close()
     jaw_particles = None if member is None else np.bincount(member[member >= 0]).tolist()
     return finish(KIND, disc, state, results, summary(results[-1], d, t, jaw_arc_deg, jaw_particles),
                   sigma3_MPa, sigma2_MPa, t0, dt, strain_rate, path, rf)

@@ -162,7 +162,8 @@ def run_settings(kind: str, sample: Sample, params: MicroParams, sigma3_MPa: flo
     it; ``rest``: the timestep rule, end of test, recording, dtype, ...)."""
     return {"test": kind, "sigma3_MPa": float(sigma3_MPa), "sigma2_MPa": float(sigma2_MPa), "params": vars(params),
             "particles": sample.n_particles, "seed": sample.seed, "sample_sha256": sample_digest(sample),
-            "strain_rate_per_s": float(strain_rate), "joint_sets": [dataclasses.asdict(js) for js in joint_sets],
+            "strain_rate_per_s": float(strain_rate), "joints": "+".join(js.label for js in joint_sets),
+            "joint_sets": [dataclasses.asdict(js) for js in joint_sets],
             "joint_sides_checking": bool(joint_sides_checking) if joint_sets else True, **rest}
 
 
@@ -176,8 +177,8 @@ def sample_digest(sample: Sample) -> str:
 
 def result_path(out, settings: dict) -> Path:
     """The result file of ``settings`` in folder ``out``: readable fields, then the run key."""
-    js = settings["joint_sets"]
-    tag = "" if not js else "_j" + "+".join(j["label"].replace("/", "-") for j in js) + (
+    js = settings["joints"]
+    tag = "" if not js else "_j" + js.replace("/", "-") + (
         "" if settings["joint_sides_checking"] else "_noJSC")
     return Path(out) / (f"{settings['test']}_s3-{settings['sigma3_MPa']:g}_s2-{settings['sigma2_MPa']:g}_"
                         f"N{settings['particles']}_seed{settings['seed']}{tag}_{run_key(settings)}.h5")
@@ -290,8 +291,10 @@ def run(
         if record_every is None:
             record_every = measure.record_interval(0.01 / (strain_rate * dt), ROWS_PER_PERCENT)
         prog = Progress(progress, 0)
-        state, results = run_stages(state, model, stages, record_every, chunk_records, prog, rf, timestep=rule)
-        prog.close()
+        try:
+            state, results = run_stages(state, model, stages, record_every, chunk_records, prog, rf, timestep=rule)
+        finally:
+            prog.close()  # also on a failure: its line starts after the bar
         r = finish(kind, sample, state, results, summary(kind, results[-1], s3, s2), sigma3_MPa, sigma2_MPa,
                    t0, dt, strain_rate, path, rf, joint_sets, joint_sides_checking)
     finally:
@@ -358,7 +361,7 @@ def intact_peak(out, settings: dict):
     """Peak (MPa) of the complete result file in ``out`` of the intact test with the same
     settings as ``settings`` (a jointed test's: the key, so never another parameter set's
     or rate's run), else None."""
-    s = complete_summary(result_path(out, {**settings, "joint_sets": [], "joint_sides_checking": True}))
+    s = complete_summary(result_path(out, {**settings, "joints": "", "joint_sets": [], "joint_sides_checking": True}))
     try:
         return None if s is None or s.get("failure") else float(s["peak_MPa"])
     except (KeyError, ValueError, TypeError):

@@ -111,3 +111,14 @@ def check_particles(n: int, flag: str = "--particles") -> None:
         raise ValueError(f"{flag} {n}: a run needs about {n * BYTES_PER_PARTICLE / 1e9:.3g} GB "
                          f"({BYTES_PER_PARTICLE / 1e3:g} kB per particle), above this machine's "
                          f"{total / 1e9:.3g} GB; the most that fit: {total // BYTES_PER_PARTICLE}")
+
+
+def parse_strict(parser: argparse.ArgumentParser, argv):
+    """``parser.parse_args(argv)``, refusing ``--option=--`` first: argparse takes the
+    ``--`` for its separator and gives the option an empty list, untyped and unchecked."""
+    import sys
+
+    for a in sys.argv[1:] if argv is None else argv:
+        if a.startswith("-") and a.partition("=")[1] and a.partition("=")[2] == "--":
+            parser.error(f"argument {a.partition('=')[0]}: expected a value, got '--'")
+    return parser.parse_args(argv)
