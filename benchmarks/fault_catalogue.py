@@ -216,10 +216,8 @@ ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 
 
 def start(argv, env=None):
-    # SIGINT at its default in the child: a background parent (nohup, &) passes it on ignored,
-    # and Python then installs no Ctrl-C handler.
     return subprocess.Popen([sys.executable, "-m", *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=env or ENV, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                            env=env or ENV)
 
 
 def finish_(p, timeout=900):
@@ -324,6 +322,10 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="bad input only (in process)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "faults.md"))
     a = ap.parse_args(argv)
+    # A handler, not "ignored": started in the background (nohup, &) this process has SIGINT
+    # ignored, which its children would inherit (and Python then installs no Ctrl-C handler);
+    # a handled signal is reset to its default in a child.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     rows = []
     with tempfile.TemporaryDirectory() as t:
         tmp = Path(t)

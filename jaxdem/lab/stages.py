@@ -462,6 +462,9 @@ def run_stages(state: SimState, model: Model, stages, record_every: int, chunk_r
                 f"stresses {np.round(last['stress_Pa'] / 1e6, 3).tolist()} MPa, step {last['step']}): the "
                 f"confinement is above the sample's strength")
     except KeyboardInterrupt:
+        if can_save and not saved and result_file.checkpoint_path.exists():  # between stages
+            raise Interrupted(f"interrupted: the last checkpoint is in {result_file.checkpoint_path}; run the "
+                              f"same command again to resume") from None
         if not (can_save and saved):
             raise
         result_file.save_checkpoint(position(saved))
