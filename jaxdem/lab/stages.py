@@ -449,7 +449,7 @@ def run_stages(state: SimState, model: Model, stages, record_every: int, chunk_r
                                    save=save if can_save else None)
             saved.clear()
             results.append(res)
-            if res.dt_changes:
+            if res.dt_changes or resume is not None:  # a resumed stage's dt came from the checkpoint
                 model = model.replace(dt=jnp.asarray(res.dt_s, model.dt.dtype))
             if require_end and res.ended_by == "max_steps" and k < len(stages) - 1:
                 raise NoEquilibrium(f"stage {stage.name!r} did not reach equilibrium in {stage.max_steps} steps")
