@@ -305,16 +305,17 @@ def faults(tmp: Path, rows: list) -> None:
     del f
     # 5. An intact run with other parameters is never read as a jointed run's intact peak.
     d = tmp / "intact"
-    intact = ["jaxdem", "test", "uniaxial", "--particles", "300", "--params", str(files_dir / "friction0.toml"),
+    intact = ["jaxdem", "test", "uniaxial", "--particles", "300", "--params", str(files_dir / "f0.toml"),
               "--out", str(d), "--json"]
-    finish_(start(intact))
+    code_i, out_i, err_i = finish_(start(intact))
+    first = check(0, code_i, out_i, err_i, True)
     jointed = ["jaxdem", "test", "uniaxial", "--particles", "300", "--joints", "030/15", "--out", str(d), "--json"]
     code, out, err = finish_(start(jointed))
-    ok = check(0, code, out, err, True)
+    ok = first and f"intact run: {first}" or check(0, code, out, err, True)
     peak = json.loads(out).get("intact_peak_MPa", "missing") if not ok else None
     rows.append(("a jointed run after an intact run with friction 0 (other parameters)",
                  shell(intact) + "; " + shell(jointed), code, f"intact_peak_MPa: {peak}; files: {len(list(d.glob('*.h5')))}",
-                 ok or ("" if peak is None else f"read another run's peak {peak}")))
+                 ok or ("" if peak is None and len(list(d.glob("*.h5"))) == 2 else f"read another run's peak {peak}")))
 
 
 def main(argv=None) -> int:
