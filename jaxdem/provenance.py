@@ -11,6 +11,10 @@ as lists; numpy scalars and arrays as Python numbers and lists; dataclasses as d
 clean exit the temporary file is renamed over ``path`` (``os.replace``: atomic on POSIX,
 so a reader sees the old file or the new one, never a partial one), on an error it is
 removed. ``write_text_atomic`` / ``write_json_atomic`` use it.
+
+``jsonable(obj)`` / ``dumps(obj)``: strict JSON of results (non-finite floats become
+null, numpy scalars Python numbers; ``allow_nan=False``), the one conversion every printed
+or written result goes through (a summary names why a value is null in ``undefined``).
 """
 from __future__ import annotations
 
@@ -30,29 +34,37 @@ from jaxdem import __version__
 KEY_LENGTH = 12  # hex digits: 48 bits, no collision in any campaign this project runs
 
 
+def _plain(obj, nonfinite, strict: bool):
+    """``obj`` as plain JSON-able data; ``nonfinite(x)`` for a non-finite float; an object
+    of another type: TypeError (``strict``) or kept as it is."""
+    def rec(o):
+        if dataclasses.is_dataclass(o) and not isinstance(o, type):
+            return rec(dataclasses.asdict(o))
+        if isinstance(o, dict):
+            return {str(k): rec(v) for k, v in o.items()}
+        if isinstance(o, (list, tuple)):
+            return [rec(v) for v in o]
+        if isinstance(o, np.ndarray):
+            return rec(o.tolist())
+        if isinstance(o, (bool, np.bool_)):
+            return bool(o)
+        if isinstance(o, (int, np.integer)):
+            return int(o)
+        if isinstance(o, (float, np.floating)):
+            x = float(o)
+            return x if math.isfinite(x) else nonfinite(x)
+        if isinstance(o, Path):
+            return str(o)
+        if o is None or isinstance(o, str) or not strict:
+            return o
+        raise TypeError(f"run_key: cannot hash a {type(o).__name__} ({o!r})")
+    return rec(obj)
+
+
 def canonical(obj):
     """``obj`` as plain JSON-able data (dicts with str keys, lists, str, int, float, bool,
     None). Non-finite floats become the strings "nan", "inf", "-inf" (JSON has none)."""
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return canonical(dataclasses.asdict(obj))
-    if isinstance(obj, dict):
-        return {str(k): canonical(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [canonical(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return canonical(obj.tolist())
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        x = float(obj)
-        return x if math.isfinite(x) else repr(x)
-    if obj is None or isinstance(obj, str):
-        return obj
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"run_key: cannot hash a {type(obj).__name__} ({obj!r})")
+    return _plain(obj, repr, strict=True)
 
 
 def run_key(settings: dict, version: str = __version__) -> str:
@@ -78,11 +90,22 @@ def atomic_path(path):
         raise
 
 
+def jsonable(obj):
+    """``obj`` with non-finite floats replaced by None, numpy scalars and arrays by Python
+    ones, tuples by lists, dataclasses by dicts (strict JSON)."""
+    return _plain(obj, lambda x: None, strict=False)
+
+
+def dumps(obj, indent: int | None = None) -> str:
+    """Strict JSON text of ``obj`` (``jsonable``, then ``allow_nan=False``)."""
+    return json.dumps(jsonable(obj), indent=indent, allow_nan=False)
+
+
 def write_text_atomic(path, text: str) -> None:
     with atomic_path(path) as tmp:
         tmp.write_text(text)
 
 
 def write_json_atomic(path, obj, indent: int | None = 1) -> None:
-    """Strict JSON (no NaN/Infinity: ``allow_nan=False`` raises on them)."""
+    """Strict JSON (no NaN/Infinity: ``allow_nan=False`` raises on them; ``dumps`` writes null)."""
     write_text_atomic(path, json.dumps(obj, indent=indent, allow_nan=False) + "\n")

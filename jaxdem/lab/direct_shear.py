@@ -18,7 +18,6 @@ moves in x until the shear displacement is reached).
 """
 from __future__ import annotations
 
-import json
 import math
 import sys
 import time
@@ -31,10 +30,12 @@ from jaxdem import genesis
 from jaxdem.sample import Sample
 from jaxdem.grips import make_grips
 from jaxdem.lab import measure, plots
+from jaxdem.lab.compression import sample_digest
 from jaxdem.lab.results import JointTestResult, ResultFile
+from jaxdem.provenance import dumps, run_key
 from jaxdem.lab.samples import (DEFAULT_D_MIN_M, SAMPLE_CACHE, SHEAR_SIZE_M, cached_cylinder, cylinder_geometry,
                                 mid_joint)
-from jaxdem.lab.stages import Hold, Progress, Reach, Stage, run_stage
+from jaxdem.lab.stages import Hold, NoEquilibrium, Progress, Reach, Stage, run_stage
 from jaxdem.params import MicroParams
 from jaxdem.timestep import TimestepRule, critical_timestep, limit_timestep
 
@@ -171,8 +172,14 @@ def direct_shear(
     path = rf = None
     tag = "" if joint_sides_checking else "_noJSC"
     if out is not None:
-        path = Path(out) / f"direct-shear_sn-{normal_MPa:g}_N{sample.n_particles}_seed{sample.seed}{tag}.h5"
-        rf = ResultFile(path, {"test": KIND, "normal_MPa": normal_MPa, "params": vars(params),
+        settings = {"test": KIND, "normal_MPa": float(normal_MPa), "params": vars(params),
+                    "particles": sample.n_particles, "seed": sample.seed, "sample_sha256": sample_digest(sample),
+                    "shear_rate_m_per_s": rate, "shear_displacement_m": u_max, "grip_gap": grip_gap,
+                    "joint_sides_checking": bool(joint_sides_checking), "dt_safety": dt_safety,
+                    "record_every": record_every, "normal_max_steps": normal_max_steps, "dtype": jnp.dtype(dtype).name}
+        key = run_key(settings)
+        path = Path(out) / f"direct-shear_sn-{normal_MPa:g}_N{sample.n_particles}_seed{sample.seed}{tag}_{key}.h5"
+        rf = ResultFile(path, key=key, settings=settings, checkpoint_s=None, attrs={"test": KIND, "normal_MPa": normal_MPa, "params": vars(params),
                                "sample": sample.report, "dt_s": dt, "shear_rate_m_per_s": rate,
                                "shear_displacement_m": u_max, "joint_sides_checking": bool(joint_sides_checking),
                                "grip_gap_R_max": grip_gap, "area_m2": area, "area": "nominal pi D^2 / 4"})
@@ -185,7 +192,7 @@ def direct_shear(
     rule = TimestepRule(dt_safety)
     state, res_n = run_stage(state, model, normal, None, record_every, 1, prog, result_file=rf, timestep=rule)
     if res_n.ended_by == "max_steps":
-        raise RuntimeError(f"direct shear: the normal load did not settle in {normal_max_steps} steps")
+        raise NoEquilibrium(f"direct shear: the normal load did not settle in {normal_max_steps} steps")
     model, _ = limit_timestep(state, model, rule)
     dt = float(model.dt)
     g = state.grips
@@ -253,7 +260,7 @@ def cli(args, params: MicroParams, dtype, out: Path) -> int:
            "area": runs[0]["area"], "wall_s": sum(r["wall_s"] for r in runs),
            "result_file": [r["result_file"] for r in runs]}
     if args.json:
-        print(json.dumps(res))
+        print(dumps(res))
     else:
         for r in runs:
             print(f"sigma_n {r['normal_MPa']:g} MPa: peak {r['peak_shear_MPa']:.4f} MPa, residual "
