@@ -59,6 +59,13 @@ TENSILE = {
 }
 
 
+# The lab's B = 0.59 /mm closes a joint by millimetres over the test's stresses (on the
+# log-linear branch 2.3 mm from 0.3 to 1.2 MPa, more below sigma* = k_n,min / B): the
+# joint normal test's own 2 % of the 100 mm cylinder cuts such a run short
+# (docs/calibration.md, "Joint").
+JOINT_NORMAL_STRAIN_LIMIT = 0.1
+
+
 class LabMeasure:
     """The lab tests behind ``names`` on the cube of ``particles`` (joint tests: the
     cylinders at ``joint_d_min_m``) for each seed. ``test_kw``: keyword arguments of every
@@ -66,13 +73,17 @@ class LabMeasure:
     ``samples``: explicit cube samples instead of ``cached_sample(particles, seed)``;
     ``tensile``: which tensile strength (``TENSILE``: "centre", default, or "isrm");
     ``cylinders``: explicit joint-test cylinders, {"joint_normal" or "direct_shear": one
-    per seed}, instead of the cached ones (a small box in tests)."""
+    per seed}, instead of the cached ones (a small box in tests);
+    ``joint_normal_strain_limit``: where the joint normal test's runs stop
+    (``JOINT_NORMAL_STRAIN_LIMIT``)."""
 
     def __init__(self, names: Sequence[str], particles: int = 2000, seeds: Sequence[int] = (0,),
                  samples=None, test_kw: dict | None = None, joint_d_min_m: float | None = None,
                  shear_normal_MPa: Sequence[float] = (0.1, 0.2, 0.3), joint_kw: dict | None = None,
-                 tensile: str = "centre", cylinders: dict | None = None):
+                 tensile: str = "centre", cylinders: dict | None = None,
+                 joint_normal_strain_limit: float = JOINT_NORMAL_STRAIN_LIMIT):
         self.names = tuple(names)
+        self.joint_normal_strain_limit = float(joint_normal_strain_limit)
         if tensile not in TENSILE:
             raise ValueError(f"unknown tensile definition {tensile!r}; choose {' or '.join(TENSILE)}")
         self.tensile = tensile
@@ -101,6 +112,8 @@ class LabMeasure:
              "seeds": list(self.seeds), "test_kw": {k: repr(v) for k, v in sorted(self.test_kw.items())},
              "joint_d_min_m": self.joint_d_min_m, "shear_normal_MPa": list(self.shear_normal_MPa),
              "groups": sorted(self.groups), "tensile": self.tensile}
+        if "joint_normal" in self.groups:
+            d["joint_normal_strain_limit"] = self.joint_normal_strain_limit
         if self._cylinders:
             d["cylinders"] = {g: [c.n_particles for c in cs] for g, cs in sorted(self._cylinders.items())}
         return d
@@ -144,7 +157,7 @@ class LabMeasure:
             if "joint_normal" in self.groups:
                 from jaxdem.lab.joint_normal import joint_normal
                 cyl = self._cylinder("joint_normal", k, NORMAL_SIZE_M, d_min, seed)
-                r = joint_normal(cyl, params, **self.joint_kw).summary
+                r = joint_normal(cyl, params, strain_limit=self.joint_normal_strain_limit, **self.joint_kw).summary
                 # A jointed run stopped by the test's strain limit before the intact run's
                 # top stress has a closure window capped by the cylinder's height: its B is
                 # a floor of the test (1.7-1.8 /mm on the 50 mm cylinder whatever B^J,

@@ -236,3 +236,19 @@ def test_box_radii_fill_the_box_volume_and_bad_sizes_are_refused():
     box = load_sample(BOX)  # made by generate(size=(0.05, 0.05, 0.05), d_min=5.5 mm)
     assert box.report["d_min_m"] == pytest.approx(0.0054, abs=2e-4)
     assert np.allclose(box.report["edge_m"], 0.0514, atol=5e-4)  # servo to 0.056 MPa expands it 3 %
+
+
+@pytest.mark.parametrize("limit", [0.0, -0.1, float("nan")])
+def test_joint_normal_strain_limit_must_be_positive(cylinder, limit):
+    from jaxdem.lab.joint_normal import joint_normal
+    with pytest.raises(ValueError, match="strain limit must be"):
+        joint_normal(cylinder, strain_limit=limit)
+
+
+def test_the_calibration_stops_its_joint_normal_test_at_its_own_strain_limit():
+    """The objective's joint normal runs stop at JOINT_NORMAL_STRAIN_LIMIT (not the test's
+    2 %), and it is part of the problem a history must match to resume."""
+    from calibrate.objective import JOINT_NORMAL_STRAIN_LIMIT, LabMeasure
+    m = LabMeasure(["B_per_mm"], particles=300)
+    assert m.describe()["joint_normal_strain_limit"] == JOINT_NORMAL_STRAIN_LIMIT > 0.02
+    assert "joint_normal_strain_limit" not in LabMeasure(["E_GPa"], particles=300).describe()

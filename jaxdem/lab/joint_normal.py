@@ -109,6 +109,7 @@ def joint_normal(
     dt_safety: float = 0.5,
     record_every: int | None = None,
     max_steps: int = 400_000,
+    strain_limit: float = 0.02,
     dtype=jnp.float64,
     out: str | Path | None = None,
     progress: bool = False,
@@ -118,8 +119,11 @@ def joint_normal(
     with the mid-height joint up to the stress the intact one reached; closure(sigma)
     from ``closure_curve``; B from ``measure.fit_B`` over ``fit_range`` (fractions of the
     top stress reached by both). Stresses on the nominal area pi D^2 / 4. The same
-    timestep runs both (the smaller of the two safe ones)."""
+    timestep runs both (the smaller of the two safe ones). ``strain_limit``: a run also
+    ends once the platens have closed by this fraction of the height (a soft joint, small
+    B, closes by millimetres before it carries the top stress)."""
     top = check_positive("maximum stress", max_stress_MPa, " (MPa)") * 1e6
+    check_positive("strain limit", strain_limit, "")
     rate = check_positive("strain rate", strain_rate, " (1/s)")
     lo_f, hi_f = (float(x) for x in fit_range)
     if not 0 <= lo_f < hi_f <= 1:
@@ -151,12 +155,13 @@ def joint_normal(
                                "joint_sides_checking": bool(joint_sides_checking), "area_m2": area,
                                "area": "nominal pi D^2 / 4"})
     prog = Progress(progress)
-    _, ri, end_i = _platen_loading(intact, model, platen_stage("intact", rate, top, area, max_steps), rf, prog,
-                                   record_every, rule)
+    _, ri, end_i = _platen_loading(intact, model, platen_stage("intact", rate, top, area, max_steps, strain_limit),
+                                   rf, prog, record_every, rule)
     # The jointed run goes up to what the intact cylinder reached (it may fail first).
     top_j = min(top, float(np.max(ri["axial_stress_Pa"])))
-    _, rj, end_j = _platen_loading(jointed, model, platen_stage("jointed", rate, top_j, area, max_steps), rf, prog,
-                                   record_every, rule)
+    _, rj, end_j = _platen_loading(jointed, model,
+                                   platen_stage("jointed", rate, top_j, area, max_steps, strain_limit),
+                                   rf, prog, record_every, rule)
     prog.close()
     sigma, closure = closure_curve(ri, rj)
     closure = closure - closure[0]
