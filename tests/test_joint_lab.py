@@ -138,9 +138,10 @@ def test_calibration_objective_measures_B_and_its_derivatives(cylinder):
     and settings as above (one compiled program). Above sigma* = k_n,min / B^J every joint
     contact follows sigma* exp(B^J c - 1), so the macro B is B^J: the objective's
     d ln B / d ln B^J (the calibration's 3 % forward difference) is 1 and B does not
-    depend on k_n,min^J (measured 1.02 and -0.013, per unit ln p). A soft joint (B^J = 0.3 /mm,
-    k_n,min 0.1 GPa/m: closure of mm) stops the jointed run at the test's 2 % strain
-    limit, where the fit gives 0.97 /mm whatever the joint: unmeasured (NaN), not a B."""
+    depend on k_n,min^J (measured 1.02 and -0.013, per unit ln p). A soft joint (B^J = 1 /mm,
+    k_n,min 0.2 GPa/m: closure of 2 mm) is measured with the calibration's 10 % strain limit;
+    at the test's own 2 % the jointed run stops short, where the fit is a floor of the
+    test whatever the joint: unmeasured (NaN), not a B."""
     from calibrate.jacobian import SecantJacobian
     from calibrate.objective import LabMeasure, Objective
     from calibrate.space import Space
@@ -155,8 +156,19 @@ def test_calibration_objective_measures_B_and_its_derivatives(cylinder):
     B = ev.properties[0]
     assert B == pytest.approx(31.0, rel=0.2)
     assert d["joint_B"] / B == pytest.approx(1.0, abs=0.1) and abs(d["joint_k_n"] / B) < 0.05
-    soft = m(dataclasses.replace(MicroParams(), joint_B=300.0, joint_k_n=0.1e9), 0)
-    assert math.isnan(soft.properties["B_per_mm"])
+    # A soft joint: B^J = 1 /mm, k_n,min 0.2 GPa/m closes by ~2.1 mm up to 0.6 MPa (1 mm
+    # on the linear branch up to sigma* = k_n,min / B^J = 0.2 MPa, ln(3) / B^J above), past
+    # the test's own 2 % of the cylinder's height.
+    soft_joint = dataclasses.replace(MicroParams(), joint_B=1000.0, joint_k_n=0.2e9)
+    soft = m(soft_joint, 0).properties["B_per_mm"]
+    # With the calibration's 10 % limit it is measured: the fit over 0.18-0.6 MPa lies on
+    # the log-linear branch (slope B^J) but for its lowest part, where the linear branch's
+    # d ln sigma / dc = k_n,min / sigma <= 0.2 GPa/m / 0.18 MPa = 1.11 /mm; the macro B
+    # follows B^J to a few % (31 /mm: 30.8-33), hence 10 % either way.
+    assert 0.9 * 1.0 <= soft <= 1.1 * 0.2e9 / 0.18e6 / 1e3
+    short = LabMeasure(["B_per_mm"], cylinders={"joint_normal": [cylinder]}, joint_kw=kw,
+                       joint_normal_strain_limit=0.02)
+    assert math.isnan(short(soft_joint, 0).properties["B_per_mm"])
 
 
 # --- CLI --------------------------------------------------------------------------------
