@@ -111,9 +111,13 @@ def _fit(a, intact_fit: bool) -> int:
             obj["difference"] = fit.compare(out["gd"], out["grid"])
         else:
             obj = next(iter(obj.values()))
+        if data.left_out:
+            obj["left_out_rows"] = list(data.left_out)
         print(json.dumps(fit.jsonable(obj), allow_nan=False))
         return 0
-    print(f"{c.name} fitted to {data.n} tests from {a.data}")
+    print(f"{c.name} fitted to {data.n} tests from {a.data}" + (
+        f" ({len(data.left_out)} rows whose status is not done left out: {', '.join(map(str, data.left_out))})"
+        if data.left_out else ""))
     for k, r in out.items():
         ps = ", ".join(f"{n} = {x:.5g} +/- {s:.2g}" for (n, x), s in zip(r.params.items(), r.stderr_params.values()))
         print(f"  {k:4s}: {ps}")

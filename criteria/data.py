@@ -2,7 +2,9 @@
 
 File columns (MPa; F columns dimensionless): sigma1_MPa (the strength sigma_J, or sigma_I
 for intact tests), sigma2_MPa, sigma3_MPa, sigma_I_MPa, sigma_c_MPa, F11, F22, F33,
-optional system (a label such as '030/15+075/45'). Inside the code stresses are Pa.
+optional system (a label such as '030/15+075/45'), optional status (CSV: rows whose
+status is not "done", e.g. a simulation campaign's failed tests, are left out, and
+``StrengthData.left_out`` lists them). Inside the code stresses are Pa.
 HDF5 files hold one 1-D dataset per column at the file root (system as strings).
 """
 from __future__ import annotations
@@ -43,6 +45,7 @@ class StrengthData:
     F33: jax.Array
     system: tuple[str, ...] = ()
     source: str = "<memory>"
+    left_out: tuple[int, ...] = ()  # file rows left out by their status column
 
     @property
     def n(self) -> int:
@@ -59,7 +62,7 @@ class StrengthData:
         return StrengthData(**arrays, system=system, source=self.source)
 
 
-jax.tree_util.register_dataclass(StrengthData, data_fields=list(_FIELDS), meta_fields=["system", "source"])
+jax.tree_util.register_dataclass(StrengthData, data_fields=list(_FIELDS), meta_fields=["system", "source", "left_out"])
 
 
 def make(sigma1, sigma2, sigma3, sigma_I=None, sigma_c=None, F11=0.0, F22=0.0, F33=0.0,
@@ -141,6 +144,10 @@ def _load_csv(path: str, required) -> StrengthData:
     columns: dict[str, list] = {c: [] for c in numeric}
     system = [] if "system" in index else None
     body = [(i, r) for i, r in enumerate(rows[1:], start=1) if any(cell.strip() for cell in r)]
+    left_out = ()
+    if "status" in index:
+        left_out = tuple(i for i, r in body if len(r) == len(header) and r[index["status"]].strip() != "done")
+        body = [(i, r) for i, r in body if i not in left_out]
     for i, r in body:
         if len(r) != len(header):
             raise ValueError(f"{path}: row {i}: has {len(r)} fields, the header has {len(header)}")
@@ -153,8 +160,8 @@ def _load_csv(path: str, required) -> StrengthData:
         if system is not None:
             system.append(r[index["system"]].strip())
     if not body:
-        raise ValueError(f"{path}: no data rows")
-    return _from_columns(columns, system, path, [i for i, _ in body])
+        raise ValueError(f"{path}: no data rows" + (f" with status done ({len(left_out)} left out)" if left_out else ""))
+    return _from_columns(columns, system, path, [i for i, _ in body]).replace(left_out=left_out)
 
 
 def _load_hdf5(path: str, required) -> StrengthData:

@@ -15,6 +15,7 @@ from criteria import data as cdata
 from criteria.fracture_tensor import fracture_tensor, principal_components
 from criteria.intact import modified_lade
 from criteria.joints import parse_system
+from criteria.plan import SIGMA2_STEP, SIGMA3_FRACTIONS, sigma2_values
 from criteria.rockmass import eq10, eq11, eq13, eq14, he2016
 
 __all__ = ["PAPER_SYSTEMS", "paper_tensors", "biaxial_strength", "confining_grid", "loading_plan", "intact_database",
@@ -29,7 +30,7 @@ PAPER_SIGMA_C = 5.64e6       # Pa, UCS of the paper's PFC3D model
 PAPER_COHESION = 2.0e6       # Pa
 PAPER_PHI = math.radians(22.0)
 PAPER_EQ13 = (0.675, 3.16, 0.6)
-CONFINEMENT = (0.0, 0.2, 0.4, 0.6)  # sigma_3 / sigma_c
+CONFINEMENT = SIGMA3_FRACTIONS  # sigma_3 / sigma_c
 
 
 def paper_tensors(systems: Sequence[str] = PAPER_SYSTEMS, spacing_m: float = 0.042, count: int = 3,
@@ -56,14 +57,13 @@ def biaxial_strength(strength: Callable, sigma_3, upper, iterations: int = 80) -
     return np.asarray(0.5 * (a + c))
 
 
-def loading_plan(sigma_3, sigma_b, sigma_c: float, step: float = 0.2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The test plan of docs/model.md §9 for confinements sigma_3 with biaxial strengths sigma_b (Pa):
-    (sigma_2, sigma_3, biaxial flag), with sigma_2 = sigma_3 + k step sigma_c while below sigma_b,
-    plus the biaxial test itself (sigma_2 = sigma_b, flag True)."""
+def loading_plan(sigma_3, sigma_b, sigma_c: float, step: float = SIGMA2_STEP) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The test plan of docs/model.md §9 (``criteria.plan.sigma2_values``) for confinements sigma_3 with
+    biaxial strengths sigma_b (Pa): (sigma_2, sigma_3, biaxial flag), with sigma_2 = sigma_3 + k step sigma_c
+    while below sigma_b, plus the biaxial test itself (sigma_2 = sigma_b, flag True)."""
     s2s, s3s, flag = [], [], []
     for a, b in zip(np.ravel(sigma_3), np.ravel(sigma_b)):
-        s2 = a + np.arange(0, int(np.ceil((b - a) / (step * sigma_c))) + 1) * step * sigma_c
-        s2 = s2[s2 < b]
+        s2 = sigma2_values(a, b, sigma_c, step)
         s2s += [*s2, b]
         s3s += [a] * (len(s2) + 1)
         flag += [False] * len(s2) + [True]
@@ -71,7 +71,7 @@ def loading_plan(sigma_3, sigma_b, sigma_c: float, step: float = 0.2) -> tuple[n
 
 
 def confining_grid(strength: Callable, sigma_c: float, fractions: Sequence[float] = CONFINEMENT,
-                   step: float = 0.2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                   step: float = SIGMA2_STEP) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``loading_plan`` for sigma_3 = fractions x sigma_c and the biaxial strengths of ``strength``."""
     s3 = np.asarray(fractions, dtype=float) * sigma_c
     return loading_plan(s3, biaxial_strength(strength, s3, 100.0 * sigma_c), sigma_c, step)

@@ -1,4 +1,4 @@
-"""Command line: ``python -m jaxdem bench|test|macro|demo ...``. Bad input exits with status 2 and one line.
+"""Command line: ``python -m jaxdem bench|test|macro|demo|campaign ...``. Bad input exits with status 2 and one line.
 
 ``test`` runs one lab test; its kinds and options come from the lab registry
 (``jaxdem.lab.registry``). Joint tests (docs/joints.md): ``test direct-shear --normal MPa
@@ -16,6 +16,7 @@ import jax.numpy as jnp
 
 from criteria.cli import main as criteria_main
 from jaxdem.bench import bench
+from jaxdem.campaign import cli as campaign_cli
 from jaxdem.lab import plots, registry
 from jaxdem.lab.compression import DEFAULT_STRAIN_RATE, cli_sample
 from jaxdem.lab.macro import CONFINEMENT_RULES, confinements_MPa, macro_properties
@@ -123,6 +124,7 @@ def main(argv=None) -> int:
                        help="triaxial sigma_3 of the cohesion / friction fit: lab (default: "
                             + CONFINEMENT_RULES["lab"] + "), ucs-ratio (" + CONFINEMENT_RULES["ucs-ratio"]
                             + ") or MPa values separated by commas, e.g. 0.5,1,1.5")
+    campaign_cli.add_parser(sub)
     args = ap.parse_args(argv)
     try:
         if args.cmd == "bench":
@@ -135,6 +137,8 @@ def main(argv=None) -> int:
                       f"run {r['run_s']:.2f} s, {r['particle_steps_per_s']:.3g} particle-steps/s")
         elif args.cmd in ("test", "macro", "demo"):
             return _lab(args)
+        elif args.cmd == "campaign":
+            return campaign_cli.run(args)
     except (ValueError, FileNotFoundError, KeyError) as e:
         print(f"jaxdem: error: {e}", file=sys.stderr)
         return 2

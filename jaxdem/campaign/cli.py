@@ -1,0 +1,83 @@
+"""``python -m jaxdem campaign [PLAN.toml] ...``: the database campaign from the command line.
+
+A LocalCluster by default (``--workers`` processes of ``--threads-per-worker`` threads;
+``--in-process``: threads of this process, which share its compiled programs), or the
+existing cluster at ``--scheduler ADDRESS``. Exit status 0 when every test ended, 1 when
+some failed or could not run (the table lists them with their causes), 2 on bad input.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import sys
+from pathlib import Path
+
+from jaxdem.lab.options import positive_int
+
+# Measured on this project's shared 2-core machine (docs/database.md, "Workers and threads").
+DEFAULT_WORKERS = 1
+DEFAULT_THREADS = 2
+
+
+def add_parser(sub) -> None:
+    c = sub.add_parser("campaign", help="the strength database: the plan's tests on dask.distributed, resumable")
+    c.add_argument("plan", nargs="?", default=None, metavar="PLAN.toml",
+                   help="campaign plan (default: the paper's plan, jaxdem/campaign/paper.toml)")
+    c.add_argument("--particles", type=positive_int("--particles"), default=None,
+                   help="cube size (default: the plan's loading.particles)")
+    c.add_argument("--params", help="micro-parameter TOML file or shipped name (default: the paper's calibration)")
+    c.add_argument("--workers", type=positive_int("--workers"), default=DEFAULT_WORKERS,
+                   help=f"LocalCluster workers (default {DEFAULT_WORKERS})")
+    c.add_argument("--threads-per-worker", type=positive_int("--threads-per-worker"), default=DEFAULT_THREADS,
+                   help=f"threads per LocalCluster worker (default {DEFAULT_THREADS})")
+    c.add_argument("--in-process", action="store_true", help="LocalCluster workers as threads of this process")
+    c.add_argument("--scheduler", metavar="ADDRESS", help="run on the existing Dask cluster at ADDRESS "
+                   "(e.g. tcp://10.0.0.1:8786) instead of a LocalCluster")
+    c.add_argument("--retry-failed", action="store_true", help="run the tests whose result says failed again")
+    c.add_argument("--out", default="results/campaign", help="campaign folder: table, manifest, results, histories")
+    c.add_argument("--json", action="store_true", help="print one JSON object, no progress bar")
+
+
+def run(args) -> int:
+    from dask.distributed import Client, LocalCluster
+
+    from jaxdem.campaign.plan import load_plan
+    from jaxdem.campaign.runner import run_campaign
+    from jaxdem.lab.samples import cached_sample
+    from jaxdem.params import MicroParams, load_toml, params_path
+
+    plan = load_plan(args.plan)
+    if args.particles is not None:
+        plan = dataclasses.replace(plan, particles=args.particles)
+    params = load_toml(args.params) if args.params else MicroParams()
+    params_source = str(params_path(args.params)) if args.params else "defaults (the paper's micro-parameters)"
+    if args.scheduler:
+        cluster, client = None, Client(args.scheduler)
+    else:
+        cached_sample(plan.particles, plan.seed)  # genesis once here, not in every worker at once
+        cluster = LocalCluster(n_workers=args.workers, threads_per_worker=args.threads_per_worker,
+                               processes=not args.in_process, dashboard_address=":0", silence_logs=logging.ERROR)
+        client = Client(cluster)
+    try:
+        print(f"campaign: {plan.source}, {len(plan.blocks)} blocks, {plan.particles} particles; "
+              f"Dask dashboard {client.dashboard_link}", file=sys.stderr)
+        r = run_campaign(plan, params, args.out, client, params_source, progress=not args.json,
+                         retry_failed=args.retry_failed)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    bad = [w for w in r.rows if w["status"] != "done"]
+    if args.json:
+        print(json.dumps({"table": str(r.table), "manifest": str(r.manifest), "counts": r.counts,
+                          "wall_s": r.wall_s, "dashboard": client.dashboard_link,
+                          "not_done": [{"system": w["system"], "test": w["test"], "sigma3_MPa": w["sigma3_MPa"],
+                                        "sigma2_MPa": w["sigma2_MPa"], "status": w["status"], "cause": w["cause"]}
+                                       for w in bad]}, allow_nan=False))
+    else:
+        print(f"{r.counts['done']} tests done, {r.counts['failed']} failed, {r.counts['blocked']} blocked "
+              f"in {r.wall_s:.0f} s -> {r.table} (manifest {r.manifest})")
+        for w in bad:
+            print(f"  {w['status']}: {w['system'] or 'intact'} {w['test']} sigma_3 {w['sigma3_MPa']} MPa: {w['cause']}")
+    return 1 if bad else 0

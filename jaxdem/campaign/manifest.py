@@ -1,0 +1,94 @@
+"""What decides a campaign test's result, its key, its result file and the manifest.
+
+A test is a ``TestSpec`` (block, kind, stresses); with the plan's loading, the
+micro-parameters (all fields), the resolution and seed it makes the ``settings`` whose
+``jaxdem.provenance.run_key`` (which adds the code version) names the test. Its result,
+``results/<key>.json`` in the campaign folder, is written atomically once the test has
+ended (its summary, or the cause of its failure); the lab test's HDF5 history goes to
+``histories/<key>/``. A rerun reads a finished result file instead of running the test
+again; a test without one (killed, or never started) runs again from its start.
+
+``manifest.json``: {key: the test's settings and status}, rewritten atomically by the
+campaign's client as tests end: the index of the result files, written by one process.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+from jaxdem import __version__
+from jaxdem.campaign.plan import INTACT, Plan
+from jaxdem.params import MicroParams
+from jaxdem.provenance import run_key, write_json_atomic
+
+RESULTS = "results"
+HISTORIES = "histories"
+MANIFEST = "manifest.json"
+DROP_TO = 0.8  # the compression tests' default end of test (compression.run's drop_to)
+
+
+@dataclasses.dataclass(frozen=True)
+class TestSpec:
+    """One test: ``block`` (INTACT or a joint system), ``kind`` (uniaxial, triaxial,
+    polyaxial, biaxial), stresses in MPa (a biaxial test's sigma_2 follows its sigma_1: given
+    as sigma_3), and where it sits in the plan: ``sigma3_index`` into the plan's fractions
+    (-1: the UCS test) and ``step`` (k of sigma_2 = sigma_3 + k step UCS; -1: biaxial)."""
+
+    block: str
+    kind: str
+    sigma3_MPa: float
+    sigma2_MPa: float
+    sigma3_index: int
+    step: int
+
+    @property
+    def label(self) -> str:
+        block = self.block or "intact"
+        s2 = "sigma_2 = sigma_1" if self.kind == "biaxial" else f"sigma_2 {self.sigma2_MPa:.4g}"
+        return f"{block} {self.kind} sigma_3 {self.sigma3_MPa:.4g} {s2} MPa"
+
+
+def settings(spec: TestSpec, plan: Plan, params: MicroParams) -> dict:
+    """Everything that decides the test's result (the code version is added by run_key)."""
+    return {
+        "test": spec.kind, "sigma3_MPa": spec.sigma3_MPa, "sigma2_MPa": spec.sigma2_MPa,
+        "joints": spec.block, "joint_spacing_m": plan.joint_spacing_m if spec.block != INTACT else None,
+        "joints_per_set": plan.joints_per_set if spec.block != INTACT else None,
+        "params": dataclasses.asdict(params), "particles": plan.particles, "seed": plan.seed,
+        "strain_rate_per_s": plan.strain_rate_per_s, "strain_limit": plan.strain_limit,
+        "equilibrium_tol": plan.equilibrium_tol, "drop_to": DROP_TO, "dtype": "float64",
+    }
+
+
+def key(spec: TestSpec, plan: Plan, params: MicroParams) -> str:
+    return run_key(settings(spec, plan, params))
+
+
+def result_path(out, key_: str) -> Path:
+    return Path(out) / RESULTS / f"{key_}.json"
+
+
+def read_result(out, key_: str) -> dict | None:
+    """The finished result of test ``key_`` in campaign folder ``out`` (status "done" or
+    "failed"), or None if there is none (never run, or killed before it ended)."""
+    try:
+        r = json.loads(result_path(out, key_).read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
+    return r if r.get("key") == key_ and r.get("status") in ("done", "failed") else None
+
+
+def write_result(out, result: dict) -> Path:
+    path = result_path(out, result["key"])
+    write_json_atomic(path, result)
+    return path
+
+
+def write_manifest(out, plan: Plan, params_source: str, entries: dict) -> Path:
+    """``manifest.json``: the plan's source, the parameters' source, the code version and
+    {key: entry} for every test decided so far."""
+    path = Path(out) / MANIFEST
+    write_json_atomic(path, {"plan": plan.source, "params": params_source, "code_version": __version__,
+                             "tests": dict(sorted(entries.items()))})
+    return path

@@ -1,0 +1,135 @@
+"""The campaign's table: one row per test of the plan, in the criteria data format.
+
+Columns: ``sigma1_MPa, sigma2_MPa, sigma3_MPa, sigma_I_MPa, sigma_c_MPa, F11, F22, F33,
+system`` (``criteria.data``; ``python -m criteria fit`` reads the table as it is), then
+``test`` (the kind), ``status`` (done, failed, blocked), ``sigma_I_source``,
+``peak_reached``, ``end_reason``, ``result_file`` (relative to the campaign folder),
+``key`` and ``cause``. A failed or blocked test keeps its row, its strength left empty
+and its cause given; ``criteria.data.load`` leaves out the rows whose status is not done
+and says which.
+
+sigma1 is the peak of sigma_1 (z); a biaxial row's sigma2 is its sigma1 (sigma_2 follows
+sigma_1). sigma_c is the UCS of the campaign's intact uniaxial test. sigma_I, the intact
+block's strength at the row's (sigma_2, sigma_3): an intact row's own strength; for a
+jointed row, the intact test at the same (sigma_2, sigma_3) where the plan has one
+(``sigma_I_source`` "test": the grids share sigma_2 = sigma_3 + k step UCS), else Modified
+Lade fitted to the intact tests ("lade"; the jointed biaxial rows, whose sigma_2 is their
+own strength), as docs/model.md §12 says for sigma_I where no intact test exists.
+"""
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+
+import numpy as np
+
+from criteria.data import COLUMNS
+from criteria.plan import sigma2_values
+from jaxdem.campaign import manifest
+from jaxdem.campaign.plan import INTACT, Plan
+from jaxdem.provenance import write_text_atomic
+
+TABLE = "database.csv"
+EXTRA = ("system", "test", "status", "sigma_I_source", "peak_reached", "end_reason", "result_file", "key", "cause")
+HEADER = COLUMNS + EXTRA
+BIAXIAL = -1
+LADE_STARTS = 4
+
+
+def _lade(intact_rows):
+    """sigma_I(sigma_2, sigma_3) in MPa from Modified Lade fitted (gradient descent) to the
+    intact rows, or None with fewer than 3 of them."""
+    if len(intact_rows) < 3:
+        return None
+    from criteria import data as cdata, fit, intact
+
+    s = np.array([[r["sigma1_MPa"], r["sigma2_MPa"], r["sigma3_MPa"]] for r in intact_rows]) * 1e6
+    d = cdata.make(s[:, 0], s[:, 1], s[:, 2], source="campaign intact tests")
+    theta = fit.fit_gd(intact.CRITERIA["lade"], d, starts=LADE_STARTS, seed=0).theta
+    return lambda s2, s3: float(intact.sigma_I("lade", theta, s2 * 1e6, s3 * 1e6)) / 1e6
+
+
+def _order(plan: Plan, r: dict):
+    s = r.get("spec") or r
+    step = s["step"]
+    return plan.blocks.index(s["block"]), s["sigma3_index"], step == BIAXIAL, step
+
+
+def build(results: list[dict], plan: Plan) -> list[dict]:
+    """Table rows (dicts over HEADER) of the campaign's task results, in plan order:
+    block (intact first), sigma_3, sigma_2 upward, the biaxial test last."""
+    results = sorted((r for r in results if r["status"] != "not planned"), key=lambda r: _order(plan, r))
+    ucs = next((r for r in results if r["status"] == "done" and r["spec"]["block"] == INTACT
+                and r["spec"]["kind"] == "uniaxial"), None)
+    sigma_c = ucs["summary"]["peak_MPa"] if ucs else None
+    rows = []
+    for r in results:
+        row = dict.fromkeys(HEADER, "")
+        if "spec" not in r:  # blocked: its stresses could not be decided
+            row.update(system=r["block"], test="biaxial" if r["step"] == BIAXIAL else "sigma_2 tests",
+                       status="blocked", cause=r["cause"])
+            rows.append(row)
+            continue
+        s, summ = r["spec"], r["summary"] or {}
+        row.update(system=s["block"], test=s["kind"], status=r["status"], key=r["key"], cause=r["cause"] or "",
+                   result_file=str(Path(manifest.RESULTS) / f"{r['key']}.json"),
+                   sigma3_MPa=s["sigma3_MPa"], sigma2_MPa="" if s["kind"] == "biaxial" else s["sigma2_MPa"],
+                   sigma_c_MPa="" if sigma_c is None else sigma_c)
+        if r["status"] == "done":
+            peak = summ["peak_MPa"]
+            row.update(sigma1_MPa=peak, sigma2_MPa=peak if s["kind"] == "biaxial" else s["sigma2_MPa"],
+                       peak_reached=summ.get("peak_reached"), end_reason=summ.get("end_reason"),
+                       F11=summ.get("F11", 0.0), F22=summ.get("F22", 0.0), F33=summ.get("F33", 0.0))
+        rows.append(row)
+        if r["status"] == "done" and s["kind"] == "biaxial" and sigma_c is not None:
+            n = len(sigma2_values(s["sigma3_MPa"], summ["peak_MPa"], sigma_c, plan.sigma2_step_fraction))
+            if n > plan.max_sigma2_steps:
+                rows.append({**dict.fromkeys(HEADER, ""), "system": s["block"], "test": "sigma_2 tests",
+                             "status": "failed", "sigma3_MPa": s["sigma3_MPa"],
+                             "cause": f"plan.max_sigma2_steps = {plan.max_sigma2_steps} is below the {n} tests "
+                                      f"under this biaxial strength: raise it"})
+    intact_done = [w for w in rows if w["status"] == "done" and w["system"] == INTACT]
+    exact = {(w["sigma2_MPa"], w["sigma3_MPa"]): w["sigma1_MPa"] for w in intact_done if w["test"] != "biaxial"}
+    lade = None
+    for w in rows:
+        if w["status"] != "done":
+            continue
+        if w["system"] == INTACT:
+            w.update(sigma_I_MPa=w["sigma1_MPa"], sigma_I_source="self")
+        elif (w["sigma2_MPa"], w["sigma3_MPa"]) in exact and w["test"] != "biaxial":
+            w.update(sigma_I_MPa=exact[(w["sigma2_MPa"], w["sigma3_MPa"])], sigma_I_source="test")
+        else:
+            lade = _lade(intact_done) if lade is None else lade
+            if lade is None:
+                w.update(status="failed", cause="no sigma_I: fewer than 3 intact tests ended to fit Modified Lade to")
+            else:
+                w.update(sigma_I_MPa=lade(w["sigma2_MPa"], w["sigma3_MPa"]), sigma_I_source="lade")
+    return rows
+
+
+def _cell(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return repr(v)
+    return " ".join(str(v).split())
+
+
+def write(path, rows: list[dict]) -> Path:
+    """The table as CSV (HEADER columns), written atomically."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(HEADER)
+    for r in rows:
+        w.writerow([_cell(r[c]) for c in HEADER])
+    write_text_atomic(path, buf.getvalue())
+    return Path(path)
+
+
+def read(path) -> list[dict]:
+    """The rows of a table file as strings (the inverse of ``write`` up to types)."""
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
