@@ -2,7 +2,9 @@
 
 A LocalCluster by default (``--workers`` processes of ``--threads-per-worker`` threads;
 ``--in-process``: threads of this process, which share its compiled programs), or the
-existing cluster at ``--scheduler ADDRESS``. Exit status 0 when every test ended, 1 when
+existing cluster at ``--scheduler ADDRESS``. Compiled programs go to JAX's persistent
+compilation cache, ``<out>/xla_cache`` unless JAX_COMPILATION_CACHE_DIR is set, so that
+each worker process and each rerun loads what another one compiled. Exit status 0 when every test ended, 1 when
 some failed or could not run (the table lists them with their causes), 2 on bad input.
 """
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import os
 import sys
 from pathlib import Path
 
@@ -39,6 +42,19 @@ def add_parser(sub) -> None:
     c.add_argument("--json", action="store_true", help="print one JSON object, no progress bar")
 
 
+def xla_cache(out) -> str:
+    """Turn on JAX's persistent compilation cache here and in the worker processes started
+    after (they read the environment): JAX_COMPILATION_CACHE_DIR if set, else <out>/xla_cache."""
+    import jax
+
+    d = os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str((Path(out) / "xla_cache").resolve()))
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+    jax.config.update("jax_compilation_cache_dir", d)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                      float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
+    return d
+
+
 def run(args) -> int:
     from dask.distributed import Client, LocalCluster
 
@@ -52,6 +68,7 @@ def run(args) -> int:
         plan = dataclasses.replace(plan, particles=args.particles)
     params = load_toml(args.params) if args.params else MicroParams()
     params_source = str(params_path(args.params)) if args.params else "defaults (the paper's micro-parameters)"
+    xla_cache(args.out)
     if args.scheduler:
         cluster, client = None, Client(args.scheduler)
     else:

@@ -1,0 +1,227 @@
+"""The database campaign (jaxdem.campaign) on a tiny plan: the intact block and one joint
+system, the UCS test and sigma_3 = 0.2 UCS, sigma_2 steps of 1 UCS, 300 particles, a
+strain rate of 1 /s (fast, not converged: these tests check the plan, the Dask
+dependencies, resume and the table, not strengths), on a LocalCluster of threads of
+this process (processes=False: the compiled programs are shared)."""
+import dataclasses
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from criteria import data as cdata
+from criteria.cli import main as criteria_main
+from criteria.plan import SIGMA2_STEP, SIGMA3_FRACTIONS
+from criteria.fracture_tensor import fracture_tensor, principal_components
+from criteria.joints import parse_system
+from criteria.synthetic import PAPER_SYSTEMS
+from jaxdem.campaign import manifest, table
+from jaxdem.campaign.plan import INTACT, PAPER_PLAN, load_plan
+from jaxdem.campaign.runner import FailOn, run_campaign
+from jaxdem.lab.samples import cached_sample
+from jaxdem.cli import main as jaxdem_main
+from jaxdem.params import MicroParams
+from jaxdem.provenance import run_key
+
+ROOT = Path(__file__).resolve().parents[1]
+SYSTEM = "030/45"
+STEP = 1.0  # sigma_2 step / UCS
+TINY = f"""[plan]
+sigma3_fractions = [0.2]
+sigma2_step_fraction = {STEP}
+max_sigma2_steps = 3
+[blocks]
+systems = ["{SYSTEM}"]
+[loading]
+particles = 300
+strain_rate_per_s = 1.0
+"""
+
+
+@pytest.fixture(scope="module")
+def client():
+    from dask.distributed import Client, LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster:
+        with Client(cluster) as c:
+            yield c
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory, client):
+    d = tmp_path_factory.mktemp("campaign")
+    (d / "tiny.toml").write_text(TINY)
+    plan = load_plan(d / "tiny.toml")
+    r = run_campaign(plan, MicroParams(), d / "run", client, progress=False)
+    return plan, d, r
+
+
+def _rows(path):
+    return table.read(path)
+
+
+def _f(x):
+    return float(x) if x != "" else None
+
+
+def test_the_default_plan_is_the_papers():
+    p = load_plan()
+    assert p.source == str(PAPER_PLAN) and p.systems == PAPER_SYSTEMS and p.sigma3_fractions == SIGMA3_FRACTIONS
+    assert p.sigma2_step_fraction == SIGMA2_STEP == 0.2 and p.joint_spacing_m == 0.042 and p.joints_per_set == 3
+    assert p.blocks[0] == INTACT and len(p.blocks) == 13
+
+
+def test_tiny_plan_table_rows_schema_and_biaxial_gate(tiny):
+    plan, d, r = tiny
+    rows = _rows(r.table)
+    assert tuple(rows[0]) == table.HEADER and table.HEADER[:8] == cdata.COLUMNS
+    assert r.counts == {"done": len(rows), "failed": 0, "blocked": 0}
+    ucs = _f(rows[0]["sigma1_MPa"])
+    assert rows[0]["system"] == INTACT and rows[0]["test"] == "uniaxial" and _f(rows[0]["sigma3_MPa"]) == 0
+    s3 = 0.2 * ucs
+    box = cached_sample(plan.particles, plan.seed)
+    F = [float(x) for x in principal_components(fracture_tensor(parse_system(SYSTEM, 0.042, 3), box.box_lo, box.box_hi))]
+    for block in (INTACT, SYSTEM):
+        mine = [w for w in rows if w["system"] == block and w["sigma3_MPa"] != "0.0"]
+        assert all(_f(w["sigma3_MPa"]) == pytest.approx(s3, rel=1e-15) for w in mine)
+        biax = [w for w in mine if w["test"] == "biaxial"]
+        assert len(biax) == 1 and biax[0]["sigma1_MPa"] == biax[0]["sigma2_MPa"]  # sigma_2 follows sigma_1
+        sb = _f(biax[0]["sigma1_MPa"])
+        # The gate, counted here step by step: sigma_2 = sigma_3 + k UCS while below sigma_b.
+        expect, k = [], 0
+        while s3 + k * STEP * ucs < sb:
+            expect.append(s3 + k * STEP * ucs)
+            k += 1
+        got = [_f(w["sigma2_MPa"]) for w in mine if w["test"] != "biaxial"]
+        assert got == pytest.approx(expect, rel=1e-15) and len(got) >= 1
+        assert [w["test"] for w in mine] == ["triaxial"] + ["polyaxial"] * (len(expect) - 1) + ["biaxial"]
+        for w in mine + (rows[:1] if block == INTACT else []):
+            assert _f(w["sigma_c_MPa"]) == ucs and w["status"] == "done" and w["peak_reached"] == "true"
+            assert [_f(w[c]) for c in ("F11", "F22", "F33")] == (
+                pytest.approx(F, rel=1e-9) if block else [0.0, 0.0, 0.0])
+    intact = {(w["sigma2_MPa"], w["sigma3_MPa"]): w for w in rows if w["system"] == INTACT}
+    for w in rows:
+        if w["system"] == INTACT:
+            assert w["sigma_I_MPa"] == w["sigma1_MPa"] and w["sigma_I_source"] == "self"
+        elif w["test"] != "biaxial":  # the intact test at the same (sigma_2, sigma_3)
+            assert w["sigma_I_MPa"] == intact[(w["sigma2_MPa"], w["sigma3_MPa"])]["sigma1_MPa"]
+            assert w["sigma_I_source"] == "test"
+        else:  # sigma_2 = its own strength: Modified Lade fitted to the intact tests
+            assert w["sigma_I_source"] == "lade" and _f(w["sigma_I_MPa"]) >= _f(w["sigma2_MPa"])
+    # One result file per row, keyed by the run key of its settings; the manifest indexes them all.
+    m = json.loads(r.manifest.read_text())
+    assert sorted(m["tests"]) == sorted(w["key"] for w in rows) and len({w["key"] for w in rows}) == len(rows)
+    for w in rows:
+        res = json.loads((r.table.parent / w["result_file"]).read_text())
+        assert res["key"] == w["key"] == run_key(res["settings"]) and res["attempts"] == 1
+        assert res["summary"]["peak_MPa"] == _f(w["sigma1_MPa"])
+
+
+def test_the_manifest_key_changes_with_every_setting_that_decides_a_result(tiny):
+    plan, *_ = tiny
+    spec = manifest.TestSpec(SYSTEM, "triaxial", 0.7, 0.7, 0, 0)
+    base = manifest.key(spec, plan, MicroParams())
+    assert base == manifest.key(dataclasses.replace(spec), dataclasses.replace(plan), MicroParams())
+    changed = [manifest.key(spec, plan, MicroParams(friction=0.61)),
+               manifest.key(spec, plan, MicroParams(joint_B=30e3)),
+               manifest.key(dataclasses.replace(spec, sigma3_MPa=0.7000001), plan, MicroParams()),
+               manifest.key(dataclasses.replace(spec, block="030/30"), plan, MicroParams()),
+               manifest.key(spec, dataclasses.replace(plan, particles=1000), MicroParams()),
+               manifest.key(spec, dataclasses.replace(plan, seed=1), MicroParams()),
+               manifest.key(spec, dataclasses.replace(plan, strain_rate_per_s=0.1), MicroParams()),
+               manifest.key(spec, dataclasses.replace(plan, joint_spacing_m=0.04), MicroParams())]
+    assert len({base, *changed}) == 1 + len(changed)
+    assert set(manifest.settings(spec, plan, MicroParams())["params"]) == {
+        f.name for f in dataclasses.fields(MicroParams)}
+
+
+def test_the_table_round_trips_into_criteria(tiny, capsys):
+    _, _, r = tiny
+    rows = _rows(r.table)
+    data = cdata.load(r.table)
+    assert data.n == len(rows) and data.left_out == () and data.system == tuple(w["system"] for w in rows)
+    for col, field in zip(cdata.COLUMNS, ("sigma1", "sigma2", "sigma3", "sigma_I", "sigma_c", "F11", "F22", "F33")):
+        scale = 1e6 if col.endswith("_MPa") else 1.0
+        np.testing.assert_allclose(np.asarray(getattr(data, field)) / scale, [float(w[col]) for w in rows], rtol=1e-15)
+    assert criteria_main(["fit", str(r.table), "--criterion", "eq14", "--method", "gd", "--starts", "2", "--json"]) == 0
+    fitted = json.loads(capsys.readouterr().out)
+    assert fitted["n"] == len(rows) and np.isfinite(fitted["r2"])
+
+
+def test_resume_after_sigkill_loses_and_duplicates_nothing(tiny, client):
+    plan, d, r = tiny
+    out = d / "killed"
+    cmd = [sys.executable, "-m", "jaxdem", "campaign", str(d / "tiny.toml"), "--in-process", "--workers", "1",
+           "--threads-per-worker", "1", "--out", str(out), "--json"]
+    p = subprocess.Popen(cmd, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 240
+        while not list((out / manifest.RESULTS).glob("*.json")) and time.monotonic() < deadline and p.poll() is None:
+            time.sleep(0.05)
+        assert p.poll() is None, "the campaign ended before it could be killed"
+        os.kill(p.pid, signal.SIGKILL)
+        p.wait()
+    finally:
+        if p.poll() is None:
+            p.kill()
+    before = {f.name: f.read_bytes() for f in (out / manifest.RESULTS).glob("*.json")}
+    total = len(_rows(r.table))
+    assert 1 <= len(before) < total and not (out / table.TABLE).exists()
+    resumed = run_campaign(plan, MicroParams(), out, client, progress=False)
+    assert resumed.table.read_text() == r.table.read_text()  # the same table as the uninterrupted run
+    after = {f.name: f.read_bytes() for f in (out / manifest.RESULTS).glob("*.json")}
+    assert len(after) == total and all(after[k] == v for k, v in before.items())  # finished ones not rerun
+    assert not list((out / manifest.RESULTS).glob(".*.tmp"))
+
+
+def test_a_failed_test_is_retried_once_reported_and_kept_in_the_table(tiny, client):
+    plan, d, r = tiny
+    out = d / "failing"
+    shutil.copytree(r.table.parent / manifest.RESULTS, out / manifest.RESULTS)
+    rows = _rows(r.table)
+    tri = next(w for w in rows if w["system"] == SYSTEM and w["test"] == "triaxial")
+    (out / tri["result_file"]).unlink()
+    failed = run_campaign(plan, MicroParams(), out, client, progress=False, fail=FailOn(f"{SYSTEM} triaxial"))
+    frows = _rows(failed.table)
+    assert failed.counts == {"done": len(rows) - 1, "failed": 1, "blocked": 0} and len(frows) == len(rows)
+    bad = next(w for w in frows if w["key"] == tri["key"])
+    assert bad["status"] == "failed" and "InjectedFailure" in bad["cause"] and "attempt 2" in bad["cause"]
+    assert bad["sigma1_MPa"] == "" and bad["sigma3_MPa"] == tri["sigma3_MPa"]
+    res = json.loads((out / bad["result_file"]).read_text())
+    assert res["attempts"] == 2 and len(res["causes"]) == 2 and "attempt 1" in res["causes"][0]
+    data = cdata.load(failed.table)  # criteria leaves the failed row out and says which
+    assert data.n == len(rows) - 1 and data.left_out == (frows.index(bad) + 1,)
+    # A rerun keeps the failure; --retry-failed runs it again, retried once after a first failure.
+    again = run_campaign(plan, MicroParams(), out, client, progress=False)
+    assert again.table.read_text() == failed.table.read_text()
+    fixed = run_campaign(plan, MicroParams(), out, client, progress=False, retry_failed=True,
+                         fail=FailOn(f"{SYSTEM} triaxial", times=1))
+    assert fixed.table.read_text() == r.table.read_text()
+    assert json.loads((out / bad["result_file"]).read_text())["attempts"] == 2
+
+
+@pytest.mark.parametrize("text, where", [
+    ("[plan]\nsigma3_fraction = [0.0]\n", "unknown key plan.sigma3_fraction"),
+    ("[plan]\nsigma3_fractions = [0.0, 1.2]\n", "plan.sigma3_fractions[1] must be a number >= 0 and < 1, got 1.2"),
+    ("[plan]\nsigma2_step_fraction = 0\n", "plan.sigma2_step_fraction must be a number > 0, got 0"),
+    ("[blocks]\nsystems = [\"030/95\"]\n", "blocks.systems[0] '030/95'"),
+    ("[loading]\nparticles = 2.5\n", "loading.particles must be a whole number >= 1, got 2.5"),
+    ("[loading]\nstrain_rate_per_s = \"fast\"\n", "loading.strain_rate_per_s must be a number > 0, got 'fast'"),
+    ("[loadng]\nseed = 1\n", "unknown section [loadng]"),
+    ("[plan\n", "not valid TOML"),
+])
+def test_bad_plan_files_get_one_line_naming_file_and_key(tmp_path, capsys, text, where):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    assert jaxdem_main(["campaign", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"jaxdem: error: {path}: ") and where in err and "\n" not in err
+    assert not (tmp_path / "out").exists()
