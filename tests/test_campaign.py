@@ -71,6 +71,19 @@ def _f(x):
     return float(x) if x != "" else None
 
 
+def test_worker_processes_compute_in_float64():
+    """LocalCluster worker processes start by spawn (JAX is not fork-safe) and import
+    jaxdem with the campaign's functions, so they compute in float64."""
+    from dask.distributed import Client, LocalCluster
+
+    from jaxdem.campaign.runner import check_workers
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        with Client(cluster) as c:
+            assert list(check_workers(c).values()) == ["float64"]
+            assert c.submit(os.getpid).result() != os.getpid()
+
+
 def test_the_default_plan_is_the_papers():
     p = load_plan()
     assert p.source == str(PAPER_PLAN) and p.systems == PAPER_SYSTEMS and p.sigma3_fractions == SIGMA3_FRACTIONS

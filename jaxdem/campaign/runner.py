@@ -52,6 +52,23 @@ class FailOn:
             raise InjectedFailure(f"injected failure of {spec.label} (attempt {attempt})")
 
 
+def worker_dtype() -> str:
+    """The default float dtype of the process this runs in (run on every worker: importing
+    this module imports jaxdem, which turns on float64)."""
+    import jax.numpy as jnp
+
+    return str(jnp.asarray(1.0).dtype)
+
+
+def check_workers(client) -> dict:
+    """{worker: dtype}; raises RuntimeError unless every worker computes in float64."""
+    dtypes = client.run(worker_dtype)
+    bad = {w: d for w, d in dtypes.items() if d != "float64"}
+    if bad:
+        raise RuntimeError(f"Dask workers without float64: {bad} (they must import jaxdem before computing)")
+    return dtypes
+
+
 def kind_of(sigma3_MPa: float, step: int) -> str:
     if step == BIAXIAL:
         return "biaxial"
@@ -165,6 +182,7 @@ def run_campaign(plan: Plan, params: MicroParams, out, client, params_source: st
     from jaxdem.campaign import table
 
     t0 = time.perf_counter()
+    check_workers(client)
     out = str(Path(out))
     Path(out, manifest.RESULTS).mkdir(parents=True, exist_ok=True)
     common = dict(plan=plan, params=params, out=out, retry_failed=retry_failed, fail=fail)
