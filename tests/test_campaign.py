@@ -31,7 +31,7 @@ from jaxdem.params import MicroParams
 from jaxdem.provenance import run_key
 
 ROOT = Path(__file__).resolve().parents[1]
-SYSTEM = "030/45"
+SYSTEM = "030/45+075/60"  # and record_every = 40: the programs test_stress_control and test_lab compile
 STEP = 1.0  # sigma_2 step / UCS
 TINY = f"""[plan]
 sigma3_fractions = [0.2]
@@ -42,6 +42,7 @@ systems = ["{SYSTEM}"]
 [loading]
 particles = 300
 strain_rate_per_s = 1.0
+record_every = 40
 """
 
 
@@ -149,7 +150,8 @@ def test_the_manifest_key_changes_with_every_setting_that_decides_a_result(tiny)
                manifest.key(spec, dataclasses.replace(plan, particles=1000), MicroParams()),
                manifest.key(spec, dataclasses.replace(plan, seed=1), MicroParams()),
                manifest.key(spec, dataclasses.replace(plan, strain_rate_per_s=0.1), MicroParams()),
-               manifest.key(spec, dataclasses.replace(plan, joint_spacing_m=0.04), MicroParams())]
+               manifest.key(spec, dataclasses.replace(plan, joint_spacing_m=0.04), MicroParams()),
+               manifest.key(spec, dataclasses.replace(plan, record_every=20), MicroParams())]
     assert len({base, *changed}) == 1 + len(changed)
     assert set(manifest.settings(spec, plan, MicroParams())["params"]) == {
         f.name for f in dataclasses.fields(MicroParams)}
@@ -177,7 +179,9 @@ def test_resume_after_sigkill_loses_and_duplicates_nothing(tiny, client):
                          stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 240
-        while not list((out / manifest.RESULTS).glob("*.json")) and time.monotonic() < deadline and p.poll() is None:
+        # Killed once two tests have ended: the rest (4 of the 6) are cut short or not started.
+        while len(list((out / manifest.RESULTS).glob("*.json"))) < 2 and time.monotonic() < deadline \
+                and p.poll() is None:
             time.sleep(0.05)
         assert p.poll() is None, "the campaign ended before it could be killed"
         os.kill(p.pid, signal.SIGKILL)
@@ -187,7 +191,7 @@ def test_resume_after_sigkill_loses_and_duplicates_nothing(tiny, client):
             p.kill()
     before = {f.name: f.read_bytes() for f in (out / manifest.RESULTS).glob("*.json")}
     total = len(_rows(r.table))
-    assert 1 <= len(before) < total and not (out / table.TABLE).exists()
+    assert 2 <= len(before) < total and not (out / table.TABLE).exists()
     resumed = run_campaign(plan, MicroParams(), out, client, progress=False)
     assert resumed.table.read_text() == r.table.read_text()  # the same table as the uninterrupted run
     after = {f.name: f.read_bytes() for f in (out / manifest.RESULTS).glob("*.json")}

@@ -57,7 +57,8 @@ def settings(spec: TestSpec, plan: Plan, params: MicroParams) -> dict:
         "joints_per_set": plan.joints_per_set if spec.block != INTACT else None,
         "params": dataclasses.asdict(params), "particles": plan.particles, "seed": plan.seed,
         "strain_rate_per_s": plan.strain_rate_per_s, "strain_limit": plan.strain_limit,
-        "equilibrium_tol": plan.equilibrium_tol, "drop_to": DROP_TO, "dtype": "float64",
+        "equilibrium_tol": plan.equilibrium_tol, "record_every": plan.record_every, "drop_to": DROP_TO,
+        "dtype": "float64",
     }
 
 

@@ -22,6 +22,7 @@ gives the UCS every stress of the plan is a fraction of, its tests give sigma_I.
     strain_rate_per_s = 0.1
     strain_limit = 0.03
     equilibrium_tol = 1e-3
+    # record_every = 40                      # steps between history rows (default: 200 rows per 1 % strain)
 
 Every key is optional (the paper's value); an unknown section or key, or a bad value, is
 an error of one line naming the file and the key.
@@ -58,6 +59,7 @@ class Plan:
     strain_rate_per_s: float = DEFAULT_STRAIN_RATE
     strain_limit: float = 0.03
     equilibrium_tol: float = Equilibrium.unbalanced
+    record_every: int | None = None  # steps between history rows (None: from the strain rate)
     source: str = "<defaults>"
 
     @property
@@ -98,6 +100,7 @@ _KEYS = {
         "strain_rate_per_s": ("strain_rate_per_s", lambda p, k, v: _number(p, k, v, 0, lo_open=True)),
         "strain_limit": ("strain_limit", lambda p, k, v: _number(p, k, v, 0, 1, lo_open=True)),
         "equilibrium_tol": ("equilibrium_tol", lambda p, k, v: _number(p, k, v, 0, lo_open=True)),
+        "record_every": ("record_every", lambda p, k, v: _number(p, k, v, 1, integer=True)),
     },
 }
 
