@@ -19,8 +19,8 @@ from pathlib import Path
 from jaxdem.lab.options import positive_int
 
 # Measured on this project's shared 2-core machine (docs/database.md, "Workers and threads").
-DEFAULT_WORKERS = 1
-DEFAULT_THREADS = 2
+DEFAULT_WORKERS = 2
+DEFAULT_THREADS = 1
 
 
 def add_parser(sub) -> None:
