@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import jaxdem  # noqa: F401  (float64; first, so its XLA flags precede the backend that criteria's imports start)
 from criteria import data as cdata
 from criteria.cli import main as criteria_main
 from criteria.plan import SIGMA2_STEP, SIGMA3_FRACTIONS
@@ -96,7 +97,7 @@ def test_tiny_plan_table_rows_schema_and_biaxial_gate(tiny):
     plan, d, r = tiny
     rows = _rows(r.table)
     assert tuple(rows[0]) == table.HEADER and table.HEADER[:8] == cdata.COLUMNS
-    assert r.counts == {"done": len(rows), "failed": 0, "blocked": 0}
+    assert r.counts == {"done": len(rows), "failed": 0, "blocked": 0, "capped": 0}
     ucs = _f(rows[0]["sigma1_MPa"])
     assert rows[0]["system"] == INTACT and rows[0]["test"] == "uniaxial" and _f(rows[0]["sigma3_MPa"]) == 0
     s3 = 0.2 * ucs
@@ -208,7 +209,7 @@ def test_a_failed_test_is_retried_once_reported_and_kept_in_the_table(tiny, clie
     (out / tri["result_file"]).unlink()
     failed = run_campaign(plan, MicroParams(), out, client, progress=False, fail=FailOn(f"{SYSTEM} triaxial"))
     frows = _rows(failed.table)
-    assert failed.counts == {"done": len(rows) - 1, "failed": 1, "blocked": 0} and len(frows) == len(rows)
+    assert failed.counts == {"done": len(rows) - 1, "failed": 1, "blocked": 0, "capped": 0} and len(frows) == len(rows)
     bad = next(w for w in frows if w["key"] == tri["key"])
     assert bad["status"] == "failed" and "InjectedFailure" in bad["cause"] and "attempt 2" in bad["cause"]
     assert bad["sigma1_MPa"] == "" and bad["sigma3_MPa"] == tri["sigma3_MPa"]

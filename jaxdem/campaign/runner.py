@@ -230,5 +230,5 @@ def run_campaign(plan: Plan, params: MicroParams, out, client, params_source: st
     bar.close()
     rows = client.submit(table.build, results, plan, pure=False).result()
     path = table.write(Path(out) / table.TABLE, rows)
-    counts = {s: sum(r["status"] == s for r in rows) for s in ("done", "failed", "blocked")}
+    counts = {s: sum(r["status"] == s for r in rows) for s in ("done", "failed", "blocked", "capped")}
     return CampaignResult(path, Path(out) / manifest.MANIFEST, rows, counts, time.perf_counter() - t0)

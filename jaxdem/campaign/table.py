@@ -2,7 +2,8 @@
 
 Columns: ``sigma1_MPa, sigma2_MPa, sigma3_MPa, sigma_I_MPa, sigma_c_MPa, F11, F22, F33,
 system`` (``criteria.data``; ``python -m criteria fit`` reads the table as it is), then
-``test`` (the kind), ``status`` (done, failed, blocked), ``sigma_I_source``,
+``test`` (the kind), ``status`` (done, failed, blocked; capped: the plan's
+``max_sigma2_steps`` cut the sigma_2 tests at a sigma_3), ``sigma_I_source``,
 ``peak_reached``, ``end_reason``, ``result_file`` (relative to the campaign folder),
 ``key`` and ``cause``. A failed or blocked test keeps its row, its strength left empty
 and its cause given; ``criteria.data.load`` leaves out the rows whose status is not done
@@ -86,9 +87,9 @@ def build(results: list[dict], plan: Plan) -> list[dict]:
             n = len(sigma2_values(s["sigma3_MPa"], summ["peak_MPa"], sigma_c, plan.sigma2_step_fraction))
             if n > plan.max_sigma2_steps:
                 rows.append({**dict.fromkeys(HEADER, ""), "system": s["block"], "test": "sigma_2 tests",
-                             "status": "failed", "sigma3_MPa": s["sigma3_MPa"],
-                             "cause": f"plan.max_sigma2_steps = {plan.max_sigma2_steps} is below the {n} tests "
-                                      f"under this biaxial strength: raise it"})
+                             "status": "capped", "sigma3_MPa": s["sigma3_MPa"],
+                             "cause": f"plan.max_sigma2_steps = {plan.max_sigma2_steps}: {n} tests lie under "
+                                      f"this biaxial strength, the first {plan.max_sigma2_steps} were run"})
     intact_done = [w for w in rows if w["status"] == "done" and w["system"] == INTACT]
     exact = {(w["sigma2_MPa"], w["sigma3_MPa"]): w["sigma1_MPa"] for w in intact_done if w["test"] != "biaxial"}
     lade = None
