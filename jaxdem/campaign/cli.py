@@ -70,7 +70,10 @@ def run(args) -> int:
     params_source = str(params_path(args.params)) if args.params else "defaults (the paper's micro-parameters)"
     xla_cache(args.out)
     if args.scheduler:
-        cluster, client = None, Client(args.scheduler)
+        try:
+            cluster, client = None, Client(args.scheduler, timeout="20s")
+        except (OSError, TimeoutError, ValueError) as e:
+            raise ValueError(f"--scheduler {args.scheduler}: cannot connect ({' '.join(str(e).split())})") from None
     else:
         cached_sample(plan.particles, plan.seed)  # genesis once here, not in every worker at once
         cluster = LocalCluster(n_workers=args.workers, threads_per_worker=args.threads_per_worker,
