@@ -226,6 +226,23 @@ def test_a_failed_test_is_retried_once_reported_and_kept_in_the_table(tiny, clie
     assert json.loads((out / bad["result_file"]).read_text())["attempts"] == 2
 
 
+def test_capped_and_blocked_rows_stay_in_the_table_with_their_cause(tiny, tmp_path):
+    """A plan whose max_sigma2_steps cuts the sigma_2 tests gets a capped row; a test its
+    failed gate left undecided a blocked row; criteria leaves both out and says which."""
+    plan, d, r = tiny
+    results = [json.loads(f.read_text()) for f in sorted((r.table.parent / manifest.RESULTS).glob("*.json"))]
+    blocked = {"status": "blocked", "block": SYSTEM, "sigma3_index": 0, "step": 1, "cause": "not run: the gate failed"}
+    rows = table.build(results + [blocked], dataclasses.replace(plan, max_sigma2_steps=1))
+    n_intact = sum(w["system"] == INTACT and w["test"] in ("triaxial", "polyaxial") for w in _rows(r.table))
+    capped = [w for w in rows if w["status"] == "capped"]
+    assert [w["system"] for w in capped] == [INTACT] and f"{n_intact} tests lie under" in capped[0]["cause"]
+    assert [w["cause"] for w in rows if w["status"] == "blocked"] == [blocked["cause"]]
+    assert len(rows) == len(results) + 2
+    path = table.write(tmp_path / "t.csv", rows)
+    data = cdata.load(path)
+    assert data.n == len(results) and len(data.left_out) == 2
+
+
 @pytest.mark.parametrize("text, where", [
     ("[plan]\nsigma3_fraction = [0.0]\n", "unknown key plan.sigma3_fraction"),
     ("[plan]\nsigma3_fractions = [0.0, 1.2]\n", "plan.sigma3_fractions[1] must be a number >= 0 and < 1, got 1.2"),
