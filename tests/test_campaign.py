@@ -243,6 +243,26 @@ def test_capped_and_blocked_rows_stay_in_the_table_with_their_cause(tiny, tmp_pa
     assert data.n == len(results) and len(data.left_out) == 2
 
 
+def test_a_failed_gate_blocks_its_tests_with_one_row_per_sigma3(tmp_path):
+    """The sigma_2 tests of a failed biaxial test say so once (their first step; the intact
+    block's is k = 1 at sigma_3 = 0, its k = 0 being the UCS test); a failed UCS test blocks
+    every biaxial test. Nothing runs (no result file)."""
+    from jaxdem.campaign.plan import Plan
+    from jaxdem.campaign.runner import campaign_test
+
+    plan, kw = Plan(systems=(SYSTEM,)), dict(params=MicroParams(), out=str(tmp_path))
+    ucs, bad = {"status": "done", "summary": {"peak_MPa": 4.0}}, {"status": "failed", "label": "x", "cause": "boom"}
+    status = {(b, i, k): campaign_test(b, i, k, plan, ucs=ucs, gate=bad, **kw)["status"]
+              for b in (INTACT, SYSTEM) for i in (0, 1) for k in range(3)
+              if (b, i, k) != (INTACT, 0, 0)}  # the UCS test's slot: run_campaign submits no task there
+    assert [key for key, v in status.items() if v == "blocked"] == [(INTACT, 0, 1), (INTACT, 1, 0), (SYSTEM, 0, 0),
+                                                                    (SYSTEM, 1, 0)]
+    assert set(status.values()) == {"blocked", "not planned"}
+    r = campaign_test(SYSTEM, 2, -1, plan, ucs=bad, **kw)
+    assert r["status"] == "blocked" and "UCS test" in r["cause"] and "boom" in r["cause"]
+    assert not list(tmp_path.rglob("*.json"))
+
+
 @pytest.mark.parametrize("text, where", [
     ("[plan]\nsigma3_fraction = [0.0]\n", "unknown key plan.sigma3_fraction"),
     ("[plan]\nsigma3_fractions = [0.0, 1.2]\n", "plan.sigma3_fractions[1] must be a number >= 0 and < 1, got 1.2"),

@@ -120,7 +120,8 @@ def campaign_test(block: str, sigma3_index: int, step: int, plan: Plan, params: 
     failure: the result says ``status`` "done", "failed", "blocked" or "not planned"."""
     for dep, what in ((ucs, "UCS test"), (gate, "biaxial test at this sigma_3")):
         if dep is not None and dep["status"] != "done":
-            if step > 0:  # one row says it for the whole sigma_3 (its k = 0)
+            first = 1 if block == INTACT and sigma3_index == ucs_spec(plan).sigma3_index else 0  # k = 0: the UCS test
+            if step > first:  # one row says it for the whole sigma_3 (its first step)
                 return {"status": "not planned"}
             return {"status": "blocked", "block": block, "sigma3_index": sigma3_index, "step": step,
                     "cause": f"not run: the {what} ({dep.get('label', '?')}) did not end: {dep.get('cause')}"}
