@@ -1,4 +1,4 @@
-"""Command line: ``python -m jaxdem bench|test|macro|demo ...``. Bad input exits with status 2 and one line;
+"""Command line: ``python -m jaxdem bench|test|macro|demo|campaign ...``. Bad input exits with status 2 and one line;
 a run-time failure is one line with its own status (``jaxdem.failures``; README, "Exit status").
 
 ``test`` runs one lab test; its kinds and options come from the lab registry
@@ -18,6 +18,7 @@ import numpy as np
 from criteria.cli import main as criteria_main
 from jaxdem.bench import bench
 from jaxdem.failures import cli_call
+from jaxdem.campaign import cli as campaign_cli
 from jaxdem.lab import plots, registry
 from jaxdem.lab.compression import DEFAULT_STRAIN_RATE, cli_sample
 from jaxdem.lab.macro import CONFINEMENT_RULES, confinements_MPa, macro_properties
@@ -147,6 +148,7 @@ def main(argv=None) -> int:
                        help="triaxial sigma_3 of the cohesion / friction fit: lab (default: "
                             + CONFINEMENT_RULES["lab"] + "), ucs-ratio (" + CONFINEMENT_RULES["ucs-ratio"]
                             + ") or MPa values separated by commas, e.g. 0.5,1,1.5")
+    campaign_cli.add_parser(sub)
     args = parse_strict(ap, argv)
     return cli_call("jaxdem", lambda: _command(args))
 
@@ -162,4 +164,6 @@ def _command(args) -> int:
                   f"{r['steps']} steps ({r['dtype']}, {r['device']}): compile+warm-up {r['compile_s']:.2f} s, "
                   f"run {r['run_s']:.2f} s, {r['particle_steps_per_s']:.3g} particle-steps/s")
         return 0
+    if args.cmd == "campaign":
+        return campaign_cli.run(args)
     return _lab(args)
