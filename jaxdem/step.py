@@ -66,10 +66,13 @@ class WallPairs(NamedTuple):
     walls: walls_mod.Walls
 
 
-def step(state: SimState, model: Model) -> tuple[SimState, StepInfo]:
-    """Advance the whole system by one timestep ``model.dt``. Pure and jit-able."""
+def step(state: SimState, model: Model, rebuild: jnp.ndarray | None = None) -> tuple[SimState, StepInfo]:
+    """Advance the whole system by one timestep ``model.dt``. Pure and jit-able.
+    ``rebuild``: () bool, rebuild the neighbour list in this step whatever
+    ``needs_rebuild`` says (a batch rebuilds its members together, ``jaxdem.batch``)."""
     p = state.particles
-    rebuild = neighbours.needs_rebuild(state.nlist, p.pos, p.radius)
+    if rebuild is None:
+        rebuild = neighbours.needs_rebuild(state.nlist, p.pos, p.radius)
     nlist, carried = collide(state, rebuild)
     spheres = sphere_pairs(state, model, nlist, carried)
     bonded = bonded_pairs(state, model)

@@ -35,7 +35,7 @@ from jaxdem.joints import as_joint_sets
 from jaxdem.lab import measure, plots
 from jaxdem.lab.results import LabResult, ResultFile, complete_summary
 from jaxdem.lab.samples import SAMPLE_CACHE, cached_sample
-from jaxdem.lab.stages import Equilibrium, PostPeak, Progress, Stage, StageResult, WallMode, run_stages
+from jaxdem.lab.stages import Equilibrium, PostPeak, Progress, RateSchedule, Stage, StageResult, WallMode, run_stages
 from jaxdem.params import MicroParams
 from jaxdem.timestep import TimestepRule, critical_timestep
 
@@ -65,9 +65,10 @@ def check_loading(sigma3: float, sigma2: float, rate: float) -> None:
 
 
 def stages_for(kind: str, sigma3: float, sigma2: float, rate: float, drop_to: float, strain_limit: float,
-               equilibrium: Equilibrium = Equilibrium()) -> list[Stage]:
+               equilibrium: Equilibrium = Equilibrium(), schedule: RateSchedule | None = None) -> list[Stage]:
     """The loading stages of a compression test (stresses in Pa, compression positive);
-    ``equilibrium``: the end of the stages that set the confinement."""
+    ``equilibrium``: the end of the stages that set the confinement; ``schedule``: the
+    loading stage's ``RateSchedule`` (None: ``rate`` throughout)."""
     if kind not in KINDS:
         raise ValueError(f"unknown test {kind!r}; choose one of {', '.join(KINDS)}")
     check_loading(sigma3, sigma2, rate)
@@ -75,7 +76,7 @@ def stages_for(kind: str, sigma3: float, sigma2: float, rate: float, drop_to: fl
     if kind == "uniaxial" or (kind == "triaxial" and sigma3 == 0):
         if sigma3 > 0 or sigma2 > 0:
             raise ValueError("a uniaxial test has sigma_2 = sigma_3 = 0")
-        return [Stage("axial", (F, F, V), strain_rate=(0, 0, rate), end=post, reset_strain=True)]
+        return [Stage("axial", (F, F, V), strain_rate=(0, 0, rate), end=post, reset_strain=True, schedule=schedule)]
     lateral_x = S if sigma3 > 0 else F
     iso = Stage("isotropic", (lateral_x, S, S) if sigma3 > 0 else (F, F, F), target_Pa=(sigma3,) * 3, end=equilibrium)
     stages = [iso] if sigma3 > 0 else []
@@ -95,6 +96,7 @@ def stages_for(kind: str, sigma3: float, sigma2: float, rate: float, drop_to: fl
         # z strain-controlled, y servo-controlled to follow the current sigma_z at every step.
         stages.append(Stage("axial", (lateral_x, S, V), target_Pa=(sigma3, sigma3, 0), strain_rate=(0, 0, rate),
                             follow=(None, 2, None), end=post, reset_strain=True))
+    stages[-1] = dataclasses.replace(stages[-1], schedule=schedule)
     return stages
 
 
@@ -212,6 +214,7 @@ def run(
     joint_sets=(),
     joint_sides_checking: bool = True,
     equilibrium_tol: float | None = None,
+    rate_schedule: RateSchedule | None = None,
 ) -> LabResult:
     """Run one compression test on ``sample`` and return its result (written to ``out`` if given).
 
@@ -225,6 +228,8 @@ def run(
     fracture tensor components ``F11``, ``F22``, ``F33`` (sigma_1 = z, sigma_2 = y,
     sigma_3 = x; docs/model.md §11). ``equilibrium_tol``: the unbalanced-force ratio
     that ends the confining stages (default ``Equilibrium.unbalanced``).
+    ``rate_schedule``: load fast while elastic (``stages.RateSchedule``; its ``fast``
+    rounded to a whole factor), None: ``strain_rate`` throughout.
 
     Timestep: from the safety factor, it follows ``dt_safety`` x the critical timestep
     down as the load stiffens the joints (checked between chunks, ``TimestepRule``); a
@@ -239,18 +244,27 @@ def run(
     if not eq.unbalanced > 0:
         raise ValueError(f"equilibrium tolerance must be > 0, got {equilibrium_tol}")
     rule = TimestepRule(dt_safety, reduce=True) if dt is None else TimestepRule(1.0, reduce=False)
-    stages = stages_for(kind, s3, s2, strain_rate, drop_to, strain_limit, eq)
+    if rate_schedule is not None:
+        rate_schedule = dataclasses.replace(rate_schedule, fast=float(max(1, round(rate_schedule.fast))))
+    stages = stages_for(kind, s3, s2, strain_rate, drop_to, strain_limit, eq, rate_schedule)
     t0 = time.perf_counter()
     joint_sets = as_joint_sets(joint_sets)
     state, model, dt = prepare(sample, params, dtype, dt, dt_safety, joint_sets, joint_sides_checking)
+    fast = 1 if rate_schedule is None else int(rate_schedule.fast)
+    chunk_steps = None
     if record_every is None:
-        record_every = measure.record_interval(0.01 / (strain_rate * dt), ROWS_PER_PERCENT)
+        chunk_steps = measure.record_interval(0.01 / (fast * strain_rate * dt), ROWS_PER_PERCENT)
+        record_every = fast * chunk_steps  # rows at the same strain spacing in both phases
     path, rf = result_file(out, kind, sample, params, sigma3_MPa, sigma2_MPa, dt, strain_rate,
                            joint_sets, joint_sides_checking)
     prog = Progress(progress, 0)
-    state, results = run_stages(state, model, stages, record_every, chunk_records, prog, rf, timestep=rule)
+    state, results = run_stages(state, model, stages, record_every, chunk_records, prog, rf, timestep=rule,
+                                chunk_steps=chunk_steps)
     prog.close()
-    return finish(kind, sample, state, results, summary(kind, results[-1], s3, s2), sigma3_MPa, sigma2_MPa,
+    out = summary(kind, results[-1], s3, s2)
+    out["rate_schedule"] = None if rate_schedule is None else dataclasses.asdict(rate_schedule)
+    out["rate_switch_step"] = results[-1].rate_switch_step
+    return finish(kind, sample, state, results, out, sigma3_MPa, sigma2_MPa,
                   t0, dt, strain_rate, path, rf, joint_sets, joint_sides_checking)
 
 

@@ -17,6 +17,12 @@ breaks no bond —, or a strain limit is reached first: then no peak; ``post_pea
 ``Hold`` (a row value within a tolerance of a target for some rows), ``Reach`` (a row
 value reaches a target) and ``AnyOf`` (the first of several that holds).
 
+Loading rate: a stage with a ``RateSchedule`` closes its VELOCITY walls ``fast`` x its
+strain rate while the response is elastic and drops to its strain rate for good once
+the load-strain curve bends (``rate_switch_update``; docs/model.md §9). Rows stay at the
+same strain spacing: the engine runs chunks of ``chunk_steps`` steps and a row is taken
+every chunk in the fast phase, every ``record_every // chunk_steps`` chunks otherwise.
+
 Timestep: with a ``TimestepRule`` the runner re-checks the critical timestep between
 chunks (contacts form and joints stiffen under load) and reduces dt, or refuses a fixed
 dt (``timestep.limit_timestep``; docs/model.md §3).
@@ -118,6 +124,51 @@ class AnyOf:
 
 
 @dataclass(frozen=True)
+class RateSchedule:
+    """Fast while elastic: the VELOCITY walls close at ``fast`` x the stage's strain rate
+    until the secant modulus of the load (the ``PostPeak`` probe's load and strain, from the
+    first row) has fallen below (1 - ``bend``) x its largest value so far, or broken bonds
+    since the stage began exceed ``cracks`` x the sample's bonds; then at the stage's rate
+    to the end. The load must first pass ``min_load_Pa`` (seating and the platens' start
+    transient make the first rows' secant meaningless). The rate changes by at most a
+    factor ``ramp`` per chunk, up from the stage's rate at the start and down at the
+    switch: a sudden start or stop of the platen sends a wave through the sample that
+    shifts its strain or breaks bonds (docs/model.md §9)."""
+
+    fast: float = 10.0
+    bend: float = 0.02
+    cracks: float = 0.01
+    min_load_Pa: float = 1e4
+    ramp: float = 1.2
+
+    def __post_init__(self):
+        if not (self.fast >= 1 and self.bend > 0 and self.cracks > 0 and self.ramp > 1):
+            raise ValueError(f"rate schedule needs fast >= 1, bend > 0 and cracks > 0, got {self}")
+
+
+def rate_switch_update(schedule: RateSchedule, info: dict, load: float, strain: float, cracks: int,
+                       bonds: int) -> bool:
+    """One row of a ``RateSchedule``: True once the fast phase should end (and after)."""
+    if info.get("slow"):
+        return True
+    if "load0" not in info:
+        info.update(load0=load, strain0=strain, cracks0=cracks, secant_max=0.0)
+    d_load, d_strain = load - info["load0"], strain - info["strain0"]
+    if d_load > schedule.min_load_Pa and d_strain > 0:
+        secant = d_load / d_strain
+        info["secant_max"] = max(info["secant_max"], secant)
+        info["slow"] = secant < (1 - schedule.bend) * info["secant_max"]
+    info["slow"] = info.get("slow", False) or cracks - info["cracks0"] > schedule.cracks * bonds
+    return info["slow"]
+
+
+def scale_wall_velocity(state: SimState, factor: float) -> SimState:
+    """The velocity-controlled walls' velocities x ``factor`` (servo walls set their own)."""
+    w = state.walls
+    return state.replace(walls=w.replace(velocity=jnp.where(w.servo, w.velocity, w.velocity * factor)))
+
+
+@dataclass(frozen=True)
 class Stage:
     """One loading stage.
 
@@ -129,7 +180,8 @@ class Stage:
     a SERVO axis follows as its target at every step (biaxial: y follows z);
     probe: the row recorder, ``probe(state, stage, pos_ref)``
     -> an object with ``row(state, history) -> dict`` and ``load_strain(row, end) ->
-    (load, strain)`` (default ``WallRows``).
+    (load, strain)`` (default ``WallRows``); schedule: a ``RateSchedule`` (needs a
+    ``PostPeak`` end) or None (the strain rate throughout).
     """
 
     name: str
@@ -141,8 +193,11 @@ class Stage:
     reset_strain: bool = False
     probe: Any = None
     follow: tuple = (None, None, None)
+    schedule: Any = None
 
     def __post_init__(self):
+        if self.schedule is not None and not isinstance(self.end, PostPeak):
+            raise ValueError(f"stage {self.name!r}: a rate schedule needs a PostPeak end, got {self.end!r}")
         for axis, f in enumerate(self.follow):
             if f is not None and (self.modes is None or self.modes[axis] is not WallMode.SERVO
                                   or f not in (0, 1, 2) or f == axis or self.follow[f] is not None):
@@ -222,6 +277,7 @@ class StageResult:
     reason: str = ""  # which criterion: "equilibrium", "failure", "plateau", "strain_limit", a Hold's or Reach's
     dt_s: float = float("nan")  # the timestep at the end of the stage
     dt_changes: list = field(default_factory=list)  # (step, dt_s) of each reduction in the stage
+    rate_switch_step: int | None = None  # a RateSchedule's step from fast to the stage's rate (None: never)
 
     @property
     def peak_reached(self) -> bool:
@@ -319,7 +375,7 @@ def end_update(end, info: dict, stage: Stage, probe, row: dict) -> tuple[bool, f
 def run_stage(
     state: SimState, model: Model, stage: Stage, pos_ref: np.ndarray, record_every: int = 50,
     chunk_records: int = 10, progress: Progress | None = None, on_rows=None, result_file=None,
-    timestep: TimestepRule | None = None,
+    timestep: TimestepRule | None = None, chunk_steps: int | None = None,
 ) -> tuple[SimState, StageResult]:
     """Run one stage to its end criterion. ``pos_ref`` (N, 3): positions that particle-fit
     strains are measured from (updated by the caller at stage starts that reset strain;
@@ -327,13 +383,24 @@ def run_stage(
     flushed when the stage ends, also by an error) and to ``on_rows(rows)`` (one-row
     arrays) if given. ``timestep``: re-check the critical timestep at the start and after
     every chunk (``limit_timestep``): a reduced dt runs the rest of the stage (the result's
-    ``dt_s`` and ``dt_changes``), a fixed one past the limit raises ``TimestepError``."""
+    ``dt_s`` and ``dt_changes``), a fixed one past the limit raises ``TimestepError``.
+    ``chunk_steps``: engine steps per chunk (default ``record_every``; a divisor of it):
+    a row every ``record_every // chunk_steps`` chunks, every chunk while a
+    ``RateSchedule`` is fast (see the module)."""
     if stage.modes is not None:
         state = apply_stage_walls(state, stage)
+    chunk_steps = record_every if chunk_steps is None else int(chunk_steps)
+    if not (1 <= chunk_steps <= record_every and record_every % chunk_steps == 0):
+        raise ValueError(f"chunk_steps must divide record_every ({record_every}), got {chunk_steps}")
+    stride = record_every // chunk_steps
+    sched = stage.schedule
+    bonds = int(state.bonds.i.shape[0])
     probe = (stage.probe or WallRows)(state, stage, pos_ref)
     rows: dict[str, list] = {k: [] for k in getattr(probe, "fields", ())}
-    info = {"steps": 0, "stop": False, "reason": "", "model": None}
+    info = {"steps": 0, "stop": False, "reason": "", "model": None, "chunks": 0, "fast": sched is not None,
+            "rate_switch_step": None, "factor": 1.0}
     end_info: dict = {}
+    rate_info: dict = {}
     changes: list = []
     if timestep is not None:
         new, _ = limit_timestep(state, model, timestep)
@@ -341,7 +408,19 @@ def run_stage(
             model = new
             changes.append((int(state.step), float(model.dt)))
 
+    def _ramping() -> bool:  # stop the run to set a new wall speed
+        info["switch"] = sched is not None and info["new_factor"] != info["factor"]
+        return info["switch"]
+
     def callback(s: SimState, h: History) -> bool:
+        info["steps"] += len(h) * chunk_steps
+        info["chunks"] += 1
+        if sched is not None:  # the rate's next chunk: toward fast, or down after the switch
+            goal = sched.fast if info["fast"] else 1.0
+            f = info["factor"]
+            info["new_factor"] = min(goal, f * sched.ramp) if goal > f else max(goal, f / sched.ramp)
+        if not info["fast"] and info["chunks"] % stride and info["steps"] < stage.max_steps:
+            return _ramping()
         new = probe.row(s, h)
         for k, v in new.items():
             rows.setdefault(k, []).append(v)
@@ -349,8 +428,13 @@ def run_stage(
             result_file.row(stage.name, new)
         if on_rows is not None:
             on_rows({k: np.asarray([v]) for k, v in new.items()})
-        info["steps"] += len(h) * record_every
         done, frac, why = end_update(stage.end, end_info, stage, probe, new)
+        if info["fast"] and not done and rate_switch_update(
+                sched, rate_info, *probe.load_strain(new, stage.end), new["broken_tensile"] + new["broken_shear"],
+                bonds):
+            info["fast"] = False  # from the next chunk down to the stage's rate, for good
+            info["rate_switch_step"] = int(s.step)
+            info["new_factor"] = max(1.0, info["factor"] / sched.ramp)
         if progress is not None:
             progress.update(stage.name, info["steps"], frac)
         info["stop"], info["reason"] = done, why if done else ""
@@ -359,17 +443,23 @@ def run_stage(
             if new is not model:  # stop this run; the stage goes on with the smaller dt
                 info["model"] = new
                 return True
-        return done
+        return done or _ramping()
 
     try:
         while True:
-            info["model"] = None
-            state, _ = run(state, model, stage.max_steps - info["steps"], record_every=record_every,
+            info["model"], info["switch"] = None, False
+            state, _ = run(state, model, stage.max_steps - info["steps"], record_every=chunk_steps,
                            chunk_records=chunk_records, callback=callback)
-            if info["model"] is None:
+            if info["stop"]:
                 break
-            model = info["model"]
-            changes.append((int(state.step), float(model.dt)))
+            if info["switch"]:
+                state = scale_wall_velocity(state, info["new_factor"] / info["factor"])
+                info["factor"] = info["new_factor"]
+            if info["model"] is not None:
+                model = info["model"]
+                changes.append((int(state.step), float(model.dt)))
+            elif not info["switch"]:
+                break
             if info["steps"] >= stage.max_steps:
                 break
     finally:
@@ -377,15 +467,15 @@ def run_stage(
             result_file.flush()
     out = {k: np.asarray(v) for k, v in rows.items()}
     return state, StageResult(stage.name, out, info["steps"], "criterion" if info["stop"] else "max_steps",
-                              info["reason"], float(model.dt), changes)
+                              info["reason"], float(model.dt), changes, info["rate_switch_step"])
 
 
 def run_stages(state: SimState, model: Model, stages, record_every: int, chunk_records: int = 1,
                progress: Progress | None = None, result_file=None, require_end: bool = True,
-               timestep: TimestepRule | None = None):
+               timestep: TimestepRule | None = None, chunk_steps: int | None = None):
     """Run ``stages`` one after the other (strains of the particle fit measured from the
     start of the last stage that resets them), each with the timestep the one before
-    ended with (``timestep``: see ``run_stage``). Every stage but the last must end by its
+    ended with (``timestep``, ``chunk_steps``: see ``run_stage``). Every stage but the last must end by its
     criterion (``require_end``), else RuntimeError. Returns (state, [StageResult])."""
     results: list[StageResult] = []
     pos_ref = np.asarray(state.particles.pos)
@@ -393,7 +483,7 @@ def run_stages(state: SimState, model: Model, stages, record_every: int, chunk_r
         if stage.reset_strain:
             pos_ref = np.asarray(state.particles.pos)
         state, res = run_stage(state, model, stage, pos_ref, record_every, chunk_records, progress,
-                               result_file=result_file, timestep=timestep)
+                               result_file=result_file, timestep=timestep, chunk_steps=chunk_steps)
         results.append(res)
         if res.dt_changes:
             model = model.replace(dt=jnp.asarray(res.dt_s, model.dt.dtype))

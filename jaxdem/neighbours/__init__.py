@@ -39,7 +39,7 @@ from jaxdem.neighbours.builder import build, needs_rebuild, update
 from jaxdem.neighbours.compaction import compact, contact_slots, touching_now
 from jaxdem.neighbours.keys import exclusion_table, history_by_key, pad_key, pair_key, pair_keys, remap_history
 from jaxdem.neighbours.nlist import NeighbourList
-from jaxdem.neighbours.sizing import allocate, grow, vector_multiple
+from jaxdem.neighbours.sizing import allocate, grow, resize, vector_multiple
 
 __all__ = [
     "NeighbourList", "allocate", "build", "compact", "contact_slots", "exclusion_table", "grow",

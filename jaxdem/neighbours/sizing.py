@@ -220,3 +220,19 @@ def grow(nl: NeighbourList, pos, radius, factor: float = 2.0) -> NeighbourList:
         p_cap, c_cap, t_cap = (math.ceil(factor * v) for v in (p_cap, c_cap, t_cap))
     # A list that evaluated every slot keeps doing so.
     return _new_list(sizer, c_cap, p_cap, p_cap if full else t_cap)
+
+
+def resize(nl: NeighbourList, pos, radius, candidate_capacity: int, pair_capacity: int,
+           contact_capacity: int) -> NeighbourList:
+    """The list rebuilt at ``pos``/``radius`` on its own grid with the given capacities
+    (each at least the list's own), host side: a batch of lists grown to the batch's
+    largest capacities keeps one set of shapes (``jaxdem.batch``)."""
+    pos, radius = _host_inputs(pos, radius, "resize")
+    pos = pos.astype(np.asarray(nl.ref_pos).dtype)
+    caps = (int(candidate_capacity), int(pair_capacity), int(contact_capacity))
+    if caps[0] < nl.candidate_capacity or caps[1] < nl.capacity or caps[2] < nl.contact_capacity:
+        raise ValueError(f"resize: capacities {caps} below the list's own "
+                         f"{(nl.candidate_capacity, nl.capacity, nl.contact_capacity)}")
+    sizer = _Sizer(pos, radius, float(nl.skin), np.asarray(nl.origin, np.float64), np.asarray(nl.cell_size, np.float64),
+                   nl.grid_dims, nl.exclude)
+    return _new_list(sizer, caps[0], caps[1], min(caps[2], caps[1]))
