@@ -127,16 +127,16 @@ class AnyOf:
 class RateSchedule:
     """Fast while elastic: the VELOCITY walls close at ``fast`` x the stage's strain rate
     until the secant modulus of the load (the ``PostPeak`` probe's load and strain, from the
-    first row) has fallen below (1 - ``bend``) x its largest value so far, or broken bonds
+    row where the walls reached the fast rate, once the load has doubled since) has fallen
+    below (1 - ``bend``) x its largest value so far, or broken bonds
     since the stage began exceed ``cracks`` x the sample's bonds; then at the stage's rate
-    to the end. The load must first pass ``min_load_Pa`` (seating and the platens' start
-    transient make the first rows' secant meaningless). The rate changes by at most a
+    to the end. The chord must also exceed ``min_load_Pa``. The rate changes by at most a
     factor ``ramp`` per chunk, up from the stage's rate at the start and down at the
     switch: a sudden start or stop of the platen sends a wave through the sample that
     shifts its strain or breaks bonds (docs/model.md §9)."""
 
     fast: float = 10.0
-    bend: float = 0.02
+    bend: float = 0.05  # above the fast phase's ~2 % stress oscillations (measured: 0.02 switched at 9 % of the peak)
     cracks: float = 0.01
     min_load_Pa: float = 1e4
     ramp: float = 1.2
@@ -147,14 +147,19 @@ class RateSchedule:
 
 
 def rate_switch_update(schedule: RateSchedule, info: dict, load: float, strain: float, cracks: int,
-                       bonds: int) -> bool:
-    """One row of a ``RateSchedule``: True once the fast phase should end (and after)."""
+                       bonds: int, at_speed: bool = True) -> bool:
+    """One row of a ``RateSchedule``: True once the fast phase should end (and after).
+    ``at_speed``: the walls have reached the fast rate; before, only the cracks count (the
+    secant falls while the rate ramps up: the lag of the sample behind its platens grows)."""
     if info.get("slow"):
         return True
-    if "load0" not in info:
-        info.update(load0=load, strain0=strain, cracks0=cracks, secant_max=0.0)
-    d_load, d_strain = load - info["load0"], strain - info["strain0"]
-    if d_load > schedule.min_load_Pa and d_strain > 0:
+    info.setdefault("cracks0", cracks)
+    if at_speed and "load0" not in info:  # the chord starts where the walls reached speed
+        info.update(load0=load, strain0=strain, secant_max=0.0)
+    d_load, d_strain = load - info.get("load0", 0.0), strain - info.get("strain0", 0.0)
+    # A chord at least as long as the load it starts from: the fast phase's stress
+    # oscillations (~2 % of the load) move a shorter one by more than ``bend``.
+    if at_speed and d_load > max(schedule.min_load_Pa, info["load0"]) and d_strain > 0:
         secant = d_load / d_strain
         info["secant_max"] = max(info["secant_max"], secant)
         info["slow"] = secant < (1 - schedule.bend) * info["secant_max"]
@@ -278,6 +283,7 @@ class StageResult:
     dt_s: float = float("nan")  # the timestep at the end of the stage
     dt_changes: list = field(default_factory=list)  # (step, dt_s) of each reduction in the stage
     rate_switch_step: int | None = None  # a RateSchedule's step from fast to the stage's rate (None: never)
+    start_stress_Pa: Any = None  # (3,) axis stresses on the walls as the stage began (the last step's)
 
     @property
     def peak_reached(self) -> bool:
@@ -387,6 +393,7 @@ def run_stage(
     ``chunk_steps``: engine steps per chunk (default ``record_every``; a divisor of it):
     a row every ``record_every // chunk_steps`` chunks, every chunk while a
     ``RateSchedule`` is fast (see the module)."""
+    start_stress = axis_stress(np.asarray(walls_mod.stresses(state.walls)))
     if stage.modes is not None:
         state = apply_stage_walls(state, stage)
     chunk_steps = record_every if chunk_steps is None else int(chunk_steps)
@@ -416,10 +423,13 @@ def run_stage(
         info["steps"] += len(h) * chunk_steps
         info["chunks"] += 1
         if sched is not None:  # the rate's next chunk: toward fast, or down after the switch
-            goal = sched.fast if info["fast"] else 1.0
+            # The first row interval at the stage's rate: the platens' start transient and the
+            # first row (the deviator's origin, compression.summary) are the constant rate's.
+            goal = sched.fast if info["fast"] and info["steps"] >= record_every else 1.0
             f = info["factor"]
             info["new_factor"] = min(goal, f * sched.ramp) if goal > f else max(goal, f / sched.ramp)
-        if not info["fast"] and info["chunks"] % stride and info["steps"] < stage.max_steps:
+        fast_rows = info["fast"] and info["steps"] > record_every
+        if not fast_rows and info["chunks"] % stride and info["steps"] < stage.max_steps:
             return _ramping()
         new = probe.row(s, h)
         for k, v in new.items():
@@ -431,10 +441,11 @@ def run_stage(
         done, frac, why = end_update(stage.end, end_info, stage, probe, new)
         if info["fast"] and not done and rate_switch_update(
                 sched, rate_info, *probe.load_strain(new, stage.end), new["broken_tensile"] + new["broken_shear"],
-                bonds):
+                bonds, info["factor"] >= sched.fast):
             info["fast"] = False  # from the next chunk down to the stage's rate, for good
             info["rate_switch_step"] = int(s.step)
             info["new_factor"] = max(1.0, info["factor"] / sched.ramp)
+            info["switch_info"] = dict(rate_info, factor=info["factor"], load=new["stress_Pa"].tolist())
         if progress is not None:
             progress.update(stage.name, info["steps"], frac)
         info["stop"], info["reason"] = done, why if done else ""
@@ -467,7 +478,7 @@ def run_stage(
             result_file.flush()
     out = {k: np.asarray(v) for k, v in rows.items()}
     return state, StageResult(stage.name, out, info["steps"], "criterion" if info["stop"] else "max_steps",
-                              info["reason"], float(model.dt), changes, info["rate_switch_step"])
+                              info["reason"], float(model.dt), changes, info["rate_switch_step"], start_stress)
 
 
 def run_stages(state: SimState, model: Model, stages, record_every: int, chunk_records: int = 1,
