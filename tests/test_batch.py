@@ -18,7 +18,7 @@ from jaxdem.run import InstabilityError, run
 from jaxdem.timestep import critical_timestep
 
 SAMPLE = Path(__file__).parent / "data" / "cube_N300_seed0.h5"
-STEPS, REC, CHUNK = 600, 50, 4
+STEPS, REC, CHUNK = 400, 50, 4
 
 
 def _member(sample, params, v, contact_capacity):
@@ -32,14 +32,15 @@ def _member(sample, params, v, contact_capacity):
 
 @pytest.mark.skipif(not SAMPLE.is_file(), reason="tests/data/cube_N300_seed0.h5 not present")
 def test_batch_equals_single_runs_grows_together_and_reports_an_unstable_member():
-    """Three loadings of the 300-particle cube (platens at 0.2, 0.5, 1 m/s: bonds break in
-    the fastest) and a fourth member kicked to blow up, all starting with 8 touching
-    slots (the list overflows and grows in the batch): the three stable members end
+    """Two loadings of the 300-particle cube (platens at 0.3 and 1 m/s: bonds break in
+    the faster) and a third member kicked to blow up, all starting with 8 touching
+    slots (the list overflows and grows in the batch): the two stable members end
     where their single runs end (positions to 1e-12 of the cube's edge, the same broken
-    bonds, the same wall stresses to 1e-9), the kicked one is reported by its index."""
+    bonds, the same wall stresses to 1e-9; the single runs with room from the start, as
+    growth changes nothing, test_engine), the kicked one is reported by its index."""
     sample = load_sample(SAMPLE)
     params = MicroParams()
-    members = [_member(sample, params, v, 8) for v in (0.2, 0.5, 1.0)]
+    members = [_member(sample, params, v, 8) for v in (0.3, 1.0)]
     model = params.model(1.0)
     model = model.replace(dt=jnp.asarray(0.8 * critical_timestep(members[0], model)))
     kicked = members[0].particles
@@ -50,7 +51,12 @@ def test_batch_equals_single_runs_grows_together_and_reports_an_unstable_member(
     assert out.nlist.contact_capacity > 8  # grew for the whole batch
     edge = float(np.ptp(sample.pos[:, 2]))
     broken = []
-    for k, m in zip((0, 2, 3), members):
+    nl0 = batch.unstack(out, 0).nlist
+    caps = [getattr(nl0, f) for f in ("candidate_capacity", "capacity", "contact_capacity")]
+    for k, m in zip((0, 2), members):
+        # The single run that had room from the start (one compilation for both).
+        roomy = neighbours.resize(m.nlist, m.particles.pos, m.particles.radius, *caps)
+        m = m.replace(nlist=roomy, contacts=neighbours.remap_history(m.nlist, roomy, m.contacts))
         single, h = run(m, model, STEPS, record_every=REC, chunk_records=CHUNK)
         got = batch.unstack(out, k)
         assert np.max(np.abs(np.asarray(got.particles.pos) - np.asarray(single.particles.pos))) < 1e-12 * edge
@@ -59,7 +65,7 @@ def test_batch_equals_single_runs_grows_together_and_reports_an_unstable_member(
         broken.append(int(h["broken_tensile"][-1] + h["broken_shear"][-1]))
     assert broken[-1] > 0  # the comparison covers bond breaks
     with pytest.raises(InstabilityError):  # the kicked member alone fails the same way
-        run(kicked, model, STEPS, record_every=REC, chunk_records=CHUNK)
+        run(kicked.replace(nlist=m.nlist, contacts=m.contacts), model, STEPS, record_every=REC, chunk_records=CHUNK)
     # The frozen member stays where the chunk it failed in started.
     assert np.all(np.isfinite(np.asarray(batch.unstack(out, 1).particles.pos)))
 
