@@ -254,6 +254,9 @@ def run(
     chunk_steps = None
     if record_every is None:
         chunk_steps = measure.record_interval(0.01 / (fast * strain_rate * dt), ROWS_PER_PERCENT)
+    elif fast > 1:
+        chunk_steps = max(1, int(record_every) // fast)
+    if chunk_steps is not None:
         record_every = fast * chunk_steps  # rows at the same strain spacing in both phases
     path, rf = result_file(out, kind, sample, params, sigma3_MPa, sigma2_MPa, dt, strain_rate,
                            joint_sets, joint_sides_checking)
