@@ -125,11 +125,14 @@ def chart(args):
             for k, proto in enumerate(sorted({e["protocol"] for e in errs if e["test"] == test})):
                 es = [e for e in errs if e["test"] == test and e["protocol"] == proto]
                 es = [e for e in es if e[f"{q}_err"] is not None]
-                ax.plot([e["steps"] for e in es], [100 * e[f"{q}_err"] for e in es], "os^v<>"[k % 6],
-                        label=proto, color=f"C{k}", linestyle="none")
+                for n in sorted({e["particles"] for e in es}):
+                    en = [e for e in es if e["particles"] == n]
+                    ax.plot([e["steps"] for e in en], [100 * e[f"{q}_err"] for e in en], "os^v<>"[k % 6],
+                            label=f"{proto}, N = {n}", color=f"C{k}", linestyle="none",
+                            fillstyle="full" if n == min(e["particles"] for e in errs) else "none")
             ax.axhspan(-1, 1, color="0.9", zorder=0)
-            ax.set_xscale("log")
             ax.set_xlabel("steps per test")
+            ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
             ax.set_ylabel(f"{q.split('_')[0]} error vs the slowest rate, %")
             ax.set_title(test)
         row[0].legend(fontsize=7)
