@@ -74,6 +74,15 @@ def run_key(settings: dict, version: str = __version__) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:KEY_LENGTH]
 
 
+def _umask() -> int:
+    m = os.umask(0)
+    os.umask(m)
+    return m
+
+
+FILE_MODE = 0o666 & ~_umask()  # what open() would give a new file (read once: umask is per process)
+
+
 @contextlib.contextmanager
 def atomic_path(path):
     """Yield a temporary path in ``path``'s folder; rename it over ``path`` on success."""
@@ -83,6 +92,7 @@ def atomic_path(path):
     os.close(fd)
     try:
         yield Path(tmp)
+        os.chmod(tmp, FILE_MODE)  # mkstemp's 0600 would hide results from others on a shared filesystem
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):

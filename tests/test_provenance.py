@@ -39,3 +39,11 @@ def test_an_atomic_write_leaves_the_old_file_when_it_fails(tmp_path):
             tmp.write_text("half")
             raise RuntimeError("killed")
     assert json.loads(p.read_text()) == {"a": 1} and os.listdir(tmp_path) == ["s.json"]
+
+
+def test_an_atomic_file_gets_the_mode_a_plain_write_would(tmp_path):
+    """Not mkstemp's 0600: results on a shared filesystem stay readable by the group."""
+    plain = tmp_path / "plain.txt"
+    plain.write_text("x")
+    write_json_atomic(tmp_path / "a.json", {"a": 1})
+    assert (os.stat(tmp_path / "a.json").st_mode & 0o777) == (os.stat(plain).st_mode & 0o777)
