@@ -99,7 +99,8 @@ def simulate_batch(states: SimState, model: Model, active: jnp.ndarray, n_record
     return jax.lax.scan(interval, states, None, length=n_records)
 
 
-simulate_batch_jit = jax.jit(simulate_batch, static_argnums=(3, 4, 5))
+# record_every traced, as in run.chunk_jit: batches with other record intervals share one program.
+simulate_batch_jit = jax.jit(simulate_batch, static_argnums=(3, 5))
 
 
 def _member_history(h: History, k: int) -> History:
@@ -157,7 +158,7 @@ def run_batch(
     while done < n_records and active.any():
         n = min(chunk_records, n_records - done)
         start = states
-        new, rec = simulate_batch_jit(start, model, jnp.asarray(active), n, record_every, model_batched)
+        new, rec = simulate_batch_jit(start, model, jnp.asarray(active), n, np.int32(record_every), model_batched)
         h = _to_history(rec)
         bad = np.zeros(k_members, bool)
         for k in np.flatnonzero(active):

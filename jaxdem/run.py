@@ -124,8 +124,33 @@ def simulate(state: SimState, model: Model, n_records: int, record_every: int) -
 
 
 simulate_jit = jax.jit(simulate, static_argnums=(2, 3))
-"""``simulate`` compiled (``n_records`` and ``record_every`` static): one chunk of a run, as
-``run`` calls it between its host checks (no overflow or stability check of its own)."""
+"""``simulate`` compiled (``n_records`` and ``record_every`` static)."""
+
+
+def _interval(s: SimState, model: Model, n_steps) -> tuple[SimState, Record]:
+    """``n_steps`` (traced) steps and the record after them: forward only."""
+    def body(_, carry):
+        s, _info, max_disp, finite = carry
+        s, info = step(s, model)
+        return s, info, jnp.maximum(max_disp, info.max_step_disp), finite & info.finite
+
+    _, info0 = jax.eval_shape(step, s, model)
+    zero_info = jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), info0)
+    carry = (s, zero_info, jnp.zeros((), s.particles.pos.dtype), jnp.ones((), bool))
+    s, info, max_disp, finite = jax.lax.fori_loop(0, n_steps, body, carry)
+    return s, _record(s, info, max_disp, finite)
+
+
+def _chunk(state: SimState, model: Model, n_records: int, record_every) -> tuple[SimState, Record]:
+    return jax.lax.scan(lambda s, _: _interval(s, model, record_every), state, None, length=n_records)
+
+
+chunk_jit = jax.jit(_chunk, static_argnums=(2,))
+"""One chunk of a run as ``run`` calls it between its host checks (no overflow or
+stability check of its own): ``n_records`` static, ``record_every`` a traced step count,
+so runs and stages with other record intervals on the same system share one compiled
+program (each interval compiled ~7-12 s of the suite's 300-particle runs). The same steps
+as ``simulate``, forward only (not reverse-differentiable: the step count is traced)."""
 
 
 @dataclass
@@ -211,7 +236,7 @@ def run(
     while done < n_records:
         k = min(chunk_records, n_records - done)
         start = state
-        new_state, rec = simulate_jit(start, model, k, record_every)
+        new_state, rec = chunk_jit(start, model, k, np.int32(record_every))
         if bool(new_state.nlist.overflow):
             # Size from the overflowed list's peaks, rebuild at the chunk's start.
             state = grow_neighbours(start, overflowed=new_state.nlist)
