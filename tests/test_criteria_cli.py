@@ -71,11 +71,17 @@ def test_fit_json_both(files, capsys):
 
 
 def test_intact_fit_json(files, capsys):
-    code, out, _ = _run(["intact-fit", str(files / "intact.csv"), "--criterion", "mohr-coulomb", "--json"], capsys)
+    # Modified Lade, the criterion the synthetic intact tests come from (and the demo's fit of
+    # the same configuration and table length: one compiled program for both).
+    code, out, _ = _run(["intact-fit", str(files / "intact.csv"), "--criterion", "lade", "--json"], capsys)
     assert code == 0
     obj = json.loads(out)
-    assert obj["criterion"] == "mohr-coulomb" and set(obj["params"]) == {"c_MPa", "phi_deg"}
-    assert obj["n"] == 39 and obj["m"] == 2 and 0.5 < obj["r2"] <= 1
+    assert obj["criterion"] == "lade" and set(obj["params"]) == {"S0_MPa", "phi_deg"}
+    assert obj["n"] == 39 and obj["m"] == 2 and 0.9 < obj["r2"] <= 1
+    # The truth within three standard errors (2 % noise on sigma_1).
+    truth = {"S0_MPa": synthetic.PAPER_COHESION / 1e6, "phi_deg": np.degrees(synthetic.PAPER_PHI)}
+    for k, v in truth.items():
+        assert abs(obj["params"][k] - v) < 3 * obj["stderr"][k], (k, obj["params"][k], v)
 
 
 BAD = [
