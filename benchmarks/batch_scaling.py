@@ -64,7 +64,7 @@ def main():
         for k in args.batch:
             b = batch.stack(members[:k])
             active = jnp.ones(k, bool)
-            t, runs = timed(lambda: batch.simulate_batch_jit(b, model, active, n_rec, steps // n_rec, False),
+            t, runs = timed(lambda: batch.simulate_batch_jit(b, model, active, n_rec, np.int32(steps // n_rec), False),
                             args.repeats)
             row = {"particles": sample.n_particles, "K": k, "steps": steps, "batch_s": t, "batch_runs_s": runs,
                    "single_s": single_s, "single_runs_s": single_runs,

@@ -145,8 +145,8 @@ def run_batch(
     ``run.run`` for each member between chunks. ``callback(states, histories)`` after
     each chunk (one ``History`` per member, that chunk's); True stops the run. Returns the
     final batch, one History per member and ``failed``: {member index: the cause}."""
-    if n_steps < 0 or record_every < 1 or chunk_records < 1:
-        raise ValueError(f"run_batch: need n_steps >= 0, record_every >= 1, chunk_records >= 1; got "
+    if n_steps < 0 or not 1 <= record_every <= np.iinfo(np.int32).max or chunk_records < 1:
+        raise ValueError(f"run_batch: need n_steps >= 0, 1 <= record_every <= 2**31 - 1, chunk_records >= 1; got "
                          f"{n_steps}, {record_every}, {chunk_records}")
     k_members = size(states)
     active = np.ones(k_members, bool)

@@ -2,7 +2,8 @@
 
 ``simulate`` is the pure core: ``lax.scan`` over records, each record a checkpointed
 ``fori_loop`` of ``record_every`` steps, so reverse-mode memory grows with the number
-of records, not of steps. ``run`` wraps it in chunks on the host: after each chunk it
+of records, not of steps. ``run`` runs the same steps forward only (``chunk_jit``:
+``record_every`` traced, no checkpointing) in chunks on the host: after each chunk it
 checks the neighbour-list overflow flag (grow the capacity, redo the chunk from its
 saved start: contacts are never dropped) and stability (non-finite values, a particle
 moving more than a fraction of the smallest radius in one step, energy blow-up), and
@@ -146,6 +147,7 @@ def _chunk(state: SimState, model: Model, n_records: int, record_every) -> tuple
 
 
 chunk_jit = jax.jit(_chunk, static_argnums=(2,))
+_INT32_MAX = int(np.iinfo(np.int32).max)  # record_every travels as an int32 (state.step is one)
 """One chunk of a run as ``run`` calls it between its host checks (no overflow or
 stability check of its own): ``n_records`` static, ``record_every`` a traced step count,
 so runs and stages with other record intervals on the same system share one compiled
@@ -217,8 +219,8 @@ def run(
     contacts that form later are covered by the instability checks.
     Returns the final state and the concatenated history.
     """
-    if n_steps < 0 or record_every < 1 or chunk_records < 1:
-        raise ValueError(f"need n_steps >= 0, record_every >= 1, chunk_records >= 1; got "
+    if n_steps < 0 or not 1 <= record_every <= _INT32_MAX or chunk_records < 1:
+        raise ValueError(f"need n_steps >= 0, 1 <= record_every <= 2**31 - 1, chunk_records >= 1; got "
                          f"{n_steps}, {record_every}, {chunk_records}")
     check_exclusion(state)
     if check_timestep:

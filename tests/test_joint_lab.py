@@ -210,7 +210,7 @@ def test_cli_direct_shear_json(tmp_path, monkeypatch, capsys, sheared):
     cache = tmp_path / "results" / "samples"
     cache.mkdir(parents=True)
     shutil.copy(BOX, cache / BOX.name)
-    # Rows every 80 steps as in ``sheared``: the compiled step is reused (record_every is static).
+    # Rows every 80 steps as in ``sheared``: the compiled step is reused.
     monkeypatch.setattr(ds, "direct_shear", functools.partial(direct_shear, record_every=80))
     rc = cli.main(["test", "direct-shear", "--normal", "0.2", "--displacement", "0.3", "--json", "--out", "o"])
     out, err = capsys.readouterr()
