@@ -98,6 +98,21 @@ def _sqrt_checkpointed_scan(f, carry, n: int):
     return carry, jax.tree_util.tree_map(lambda a: a.reshape((q * b,) + a.shape[2:])[:n], out)
 
 
+def _interval(s: SimState, model: Model, n_steps, step_fn=step) -> tuple[SimState, Record]:
+    """``n_steps`` steps of ``step_fn`` and the record after them. A Python int ``n_steps``
+    is a static trip count (reverse-differentiable); a traced one runs forward only."""
+    def body(_, carry):
+        s, _info, max_disp, finite = carry
+        s, info = step_fn(s, model)
+        return s, info, jnp.maximum(max_disp, info.max_step_disp), finite & info.finite
+
+    _, info0 = jax.eval_shape(step, s, model)
+    zero_info = jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), info0)
+    carry = (s, zero_info, jnp.zeros((), s.particles.pos.dtype), jnp.ones((), bool))
+    s, info, max_disp, finite = jax.lax.fori_loop(0, n_steps, body, carry)
+    return s, _record(s, info, max_disp, finite)
+
+
 def simulate(state: SimState, model: Model, n_records: int, record_every: int) -> tuple[SimState, Record]:
     """Pure run of ``n_records * record_every`` steps; returns the final state and a Record
     pytree whose leaves have leading axis ``n_records`` (state after each interval).
@@ -107,39 +122,11 @@ def simulate(state: SimState, model: Model, n_records: int, record_every: int) -
     sqrt(n_records)), so tens of thousands of steps fit (see docs/differentiability.md).
     """
     step_ckpt = jax.checkpoint(step)
-
-    def interval(s):
-        def body(_, carry):
-            s, _info, max_disp, finite = carry
-            s, info = step_ckpt(s, model)
-            return s, info, jnp.maximum(max_disp, info.max_step_disp), finite & info.finite
-
-        _, info0 = jax.eval_shape(step, s, model)
-        zero_info = jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), info0)
-        dt = s.particles.pos.dtype
-        carry = (s, zero_info, jnp.zeros((), dt), jnp.ones((), bool))
-        s, info, max_disp, finite = jax.lax.fori_loop(0, record_every, body, carry)
-        return s, _record(s, info, max_disp, finite)
-
-    return _sqrt_checkpointed_scan(interval, state, n_records)
+    return _sqrt_checkpointed_scan(lambda s: _interval(s, model, record_every, step_ckpt), state, n_records)
 
 
 simulate_jit = jax.jit(simulate, static_argnums=(2, 3))
 """``simulate`` compiled (``n_records`` and ``record_every`` static)."""
-
-
-def _interval(s: SimState, model: Model, n_steps) -> tuple[SimState, Record]:
-    """``n_steps`` (traced) steps and the record after them: forward only."""
-    def body(_, carry):
-        s, _info, max_disp, finite = carry
-        s, info = step(s, model)
-        return s, info, jnp.maximum(max_disp, info.max_step_disp), finite & info.finite
-
-    _, info0 = jax.eval_shape(step, s, model)
-    zero_info = jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), info0)
-    carry = (s, zero_info, jnp.zeros((), s.particles.pos.dtype), jnp.ones((), bool))
-    s, info, max_disp, finite = jax.lax.fori_loop(0, n_steps, body, carry)
-    return s, _record(s, info, max_disp, finite)
 
 
 def _chunk(state: SimState, model: Model, n_records: int, record_every) -> tuple[SimState, Record]:
