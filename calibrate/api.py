@@ -76,7 +76,7 @@ def print_progress(ev, obj) -> None:
 def calibrate(problem: Problem, method: str = "gd", particles: int = 2000, seeds=(0,), budget: int | None = None,
               seed: int = 0, out=None, measure=None, samples=None, test_kw: dict | None = None,
               progress: bool | callable = False, resume: bool = True, validate_seeds=(), tensile: str = "centre",
-              **method_kw) -> Calibration:
+              warm_start=None, **method_kw) -> Calibration:
     """Calibrate the free parameters of ``problem`` to its targets (see module docstring).
 
     seeds: the sample seeds averaged in every evaluation; seed: the optimiser's (random
@@ -85,6 +85,9 @@ def calibrate(problem: Problem, method: str = "gd", particles: int = 2000, seeds
     validate_seeds: sample seeds the calibration did not use, on which the result is run
     again (``validate``; its tests are not counted in the budget), reported under "validation".
     tensile: the tensile strength's definition (``objective.TENSILE``: "centre" or "isrm").
+    warm_start: the ``history.h5`` of an earlier run of the same problem: the run starts at
+    its best evaluation, and ``gd`` fits its first Jacobian to its evaluations (none of
+    them counts in the budget; docs/calibration.md "Warm start").
     """
     overlap = set(int(s) for s in validate_seeds) & set(int(s) for s in seeds)
     if overlap:
@@ -100,15 +103,23 @@ def calibrate(problem: Problem, method: str = "gd", particles: int = 2000, seeds
                            "seeds": list(seeds)}, len(seeds)
     out = None if out is None else Path(out)
     hist_path = None if out is None else out / "history.h5"
-    history = History(hist_path, problem_record(problem, desc, method, seed), resume=resume)
+    record = problem_record(problem, desc, method, seed)
+    prior, u0 = (), problem.space.u0()
+    if warm_start is not None:
+        prior = tuple(History.prior(warm_start, record))
+        if not prior:
+            raise ValueError(f"warm start {warm_start}: the history holds no evaluation")
+        u0 = min(prior, key=lambda e: e.cost).u
+        record["warm_start"] = {"file": str(warm_start), "evaluations": len(prior)}
+    history = History(hist_path, record, resume=resume)
     prog = print_progress if progress is True else (progress or None)
-    obj = Objective(problem.targets, problem.space, measure, n_samples, budget, history, prog)
+    obj = Objective(problem.targets, problem.space, measure, n_samples, budget, history, prog, prior)
     t0 = time.perf_counter()
     runner = RUNNERS[method]
     kw = dict(method_kw)
     if method in ("cmaes", "bo"):
         kw["seed"] = seed
-    result = runner(obj, problem.space.u0(), **kw)
+    result = runner(obj, u0, **kw)
     params = problem.space.params(result.best.u)
     report = make_report(problem, obj, result, params, time.perf_counter() - t0)
     if validate_seeds:

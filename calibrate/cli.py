@@ -1,6 +1,7 @@
 """Command line: ``python -m calibrate run [TARGETS.toml] [--method gd|adam|nelder-mead|cmaes|bo]
 [--particles N] [--seeds S [S ...]] [--validate-seeds S ...] [--budget K] [--seed S] [--rate R]
-[--tensile centre|isrm] [--out DIR] [--json]``.
+[--tensile centre|isrm] [--warm-start HISTORY.h5] [--refresh-after K] [--max-step S] [--out DIR]
+[--json]``.
 
 Progress on stderr (one line per evaluation: properties, errors, wall time); at the end a
 table (target, achieved, error, the paper's PFC3D value) or, with --json, one object with
@@ -13,7 +14,7 @@ import argparse
 import sys
 
 from calibrate.optimise import METHODS
-from jaxdem.lab.options import parse_strict, positive_float, positive_int, writable_folder
+from jaxdem.lab.options import number, parse_strict, positive_float, positive_int, writable_folder
 from jaxdem.provenance import dumps
 
 
@@ -53,6 +54,14 @@ def parser() -> argparse.ArgumentParser:
                    help="tensile strength: centre = Hondros' centre stress of a disc split between 60 deg jaws "
                         "(default), isrm = 2P/(pi D t) with the ISRM jaws (crushes under the jaws at <= 8,000 "
                         "particles; docs/calibration.md)")
+    r.add_argument("--warm-start", default=None, metavar="HISTORY.h5",
+                   help="start at the best evaluation of an earlier run of the same problem; gd fits its first "
+                        "Jacobian to that run's evaluations (none counts in --budget)")
+    r.add_argument("--refresh-after", type=number("--refresh-after", int, 0, strict=False), default=2,
+                   help="gd: re-difference the Jacobian after this many rejected steps in a row (0: never, "
+                        "Broyden updates only)")
+    r.add_argument("--max-step", type=positive_float("--max-step"), default=None,
+                   help="gd: largest step in any coordinate u (ln p for log parameters); default unbounded")
     r.add_argument("--out", default="results/calibration", help="folder: history.h5 (resumed), params.toml, "
                                                                "report.json")
     r.add_argument("--json", action="store_true", help="print one JSON object")
@@ -78,9 +87,11 @@ def _main(args) -> int:
             from calibrate.optimise import _baseline_import
             _baseline_import(args.method)
         test_kw = {} if args.rate is None else {"strain_rate": args.rate}
+        gd_kw = {"refresh_after": args.refresh_after, "max_step": args.max_step} if args.method == "gd" else {}
         cal = api.calibrate(problem, args.method, args.particles, tuple(args.seeds), args.budget, args.seed,
                             args.out, test_kw=test_kw, progress=True,
-                            validate_seeds=tuple(args.validate_seeds), tensile=args.tensile)
+                            validate_seeds=tuple(args.validate_seeds), tensile=args.tensile,
+                            warm_start=args.warm_start, **gd_kw)
     except ValueError as e:
         print(f"calibrate: error: {e}", file=sys.stderr)
         return 2

@@ -103,6 +103,27 @@ class History:
             f["kind"] = np.array([e.kind for e in evs], dtype=h5py.string_dtype())
         os.replace(tmp, self.path)
 
+    @classmethod
+    def prior(cls, path, problem: dict) -> list[Evaluation]:
+        """The evaluations of an earlier calibration of the same problem (a warm start):
+        the same targets, free parameters, start and measure; the method may differ."""
+        path = Path(path)
+        if not path.is_file():
+            raise ValueError(f"warm start {path}: no such history file")
+        try:
+            with h5py.File(path, "r") as f:
+                old = json.loads(f.attrs["problem"]) if f.attrs.get("format") == FORMAT else None
+        except (OSError, KeyError, ValueError) as e:
+            raise ValueError(f"warm start {path}: unreadable history ({e})") from None
+        if old is None:
+            raise ValueError(f"warm start {path}: not a calibration history")
+        same = ("targets", "space", "start", "measure")
+        diff = [k for k in same if old.get(k) != json.loads(json.dumps(problem)).get(k)]
+        if diff:
+            raise ValueError(f"warm start {path}: a history of a different calibration (differs in "
+                             f"{', '.join(diff)})")
+        return cls(path, old).evaluations
+
     def find(self, u: np.ndarray) -> Evaluation | None:
         """The recorded evaluation at exactly these coordinates (replay after a resume)."""
         for e in self.evaluations:

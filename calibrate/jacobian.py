@@ -176,6 +176,35 @@ class SecantJacobian:
             self.differenced[k] = True
         return self.J
 
+    def regress(self, evaluations, centre: Evaluation, radius: float = 0.2) -> bool:
+        """The Jacobian at ``centre`` from earlier evaluations (a previous run's history),
+        no runs: exact entries as in ``estimate``, every other entry from a weighted
+        least-squares fit of an affine model r = r0 + JB alpha over the evaluations,
+        weights 1 / (1 + (|u - u_c| / radius)^2). The intercept r0 is fitted too, so the
+        centre's own noise is averaged like everyone else's; with many more points than
+        columns the fit averages the runs' noise that a forward difference keeps.
+        False (nothing changed) where the points do not span every inexact column."""
+        pts = [e for e in evaluations if np.all(np.isfinite(e.residuals))]
+        if len(pts) < self.D.shape[1] + 1:
+            return False
+        du = np.stack([e.u - centre.u for e in pts])
+        A = du @ self.Dinv.T                       # (K, n): the points in the basis
+        R = np.stack([e.residuals for e in pts])   # (K, m)
+        sw = np.sqrt(1.0 / (1.0 + (np.linalg.norm(du, axis=1) / radius) ** 2))
+        JB, exact = self.JB.copy(), self.exact.copy()
+        self._exact_entries(centre)
+        for i in range(R.shape[1]):
+            free = ~self.exact[i]
+            y = R[:, i] - A[:, ~free] @ self.JB[i, ~free]
+            X = np.column_stack([np.ones(len(pts)), A[:, free]])
+            coef, _, rank, _ = np.linalg.lstsq(X * sw[:, None], y * sw, rcond=None)
+            if rank < X.shape[1]:
+                self.JB, self.exact = JB, exact
+                return False
+            self.JB[i, free] = coef[1:]
+        self.differenced[:] = True
+        return True
+
     def update(self, old: Evaluation, new: Evaluation) -> np.ndarray:
         """Broyden's update from the step old -> new (no runs): each row's inexact entries
         change least (Euclidean) so that J (u_new - u_old) = r_new - r_old; then the exact

@@ -195,6 +195,7 @@ class Objective:
     budget: int | None = None
     history: History | None = None
     progress: Callable | None = None
+    prior: tuple = ()
     simulated_tests: int = 0
     evaluations: list = field(default_factory=list)
     _t0: float = field(default_factory=time.perf_counter)
@@ -222,6 +223,12 @@ class Objective:
         u = np.asarray(self.space.clip(np.asarray(u, float)), float)
         for e in self.evaluations:  # the same point again (a simplex revisiting it): free
             if np.array_equal(e.u, u):
+                return e
+        for e in self.prior:  # measured by the earlier run this one starts from
+            if np.array_equal(e.u, u):
+                self.evaluations.append(e)
+                if self.progress:
+                    self.progress(e, self)
                 return e
         old = self.history.find(u)
         if old is not None:  # resume: replay what the killed run computed

@@ -76,11 +76,17 @@ def _uncertainty(obj: Objective, jac: SecantJacobian, ev: Evaluation) -> dict | 
 
 
 def levenberg_marquardt(obj: Objective, u0, h: float = 0.03, lam0: float = 1e-3, max_iter: int = 100,
-                        refresh_after: int = 2, scale_floor: float = 0.1, **_) -> Result:
+                        refresh_after: int | None = 2, scale_floor: float = 0.1, max_step: float | None = None,
+                        **_) -> Result:
     """Levenberg-Marquardt (Marquardt's diagonal scaling) on the residuals in u, bounded by
     projection: a step that leaves the box is clipped, and the parameters held at a bound
     by the gradient are dropped from the next step. A rejected step raises lambda x 4
-    (accepted: / 3); ``refresh_after`` rejections in a row re-difference the Jacobian.
+    (accepted: / 3); ``refresh_after`` rejections in a row re-difference the Jacobian
+    (None or 0: never; the rejected steps' Broyden updates are all it learns from them).
+    ``max_step``: the largest step in any coordinate of u (a trust radius; the step is
+    scaled down to it), None: unbounded. With ``obj.prior`` (a warm start) the first
+    Jacobian is fitted to those evaluations (``SecantJacobian.regress``), no differences,
+    where they span every column.
 
     The scaling of a coordinate is at least ``scale_floor`` x the largest (of diag J^T J):
     Marquardt's pure scaling normalises every column, so a column that is only the runs'
@@ -96,7 +102,8 @@ def levenberg_marquardt(obj: Objective, u0, h: float = 0.03, lam0: float = 1e-3,
     try:
         ev = f(obj.space.clip(u0))
         best = ev
-        jac.estimate(ev)
+        if not (obj.prior and jac.regress(obj.prior, ev)):
+            jac.estimate(ev)
         lam, rejected = lam0, 0
         lo, hi = obj.space.u_bounds
         for _ in range(max_iter):
@@ -112,6 +119,8 @@ def levenberg_marquardt(obj: Objective, u0, h: float = 0.03, lam0: float = 1e-3,
                 stopped = "stalled"
                 break
             step[keep] = -np.linalg.solve(A[np.ix_(keep, keep)], g[keep])
+            if max_step and np.abs(step).max() > max_step:
+                step *= max_step / np.abs(step).max()
             new = f(ev.u + step)
             if not np.any(new.u != ev.u):
                 stopped = "stalled"
@@ -122,7 +131,7 @@ def levenberg_marquardt(obj: Objective, u0, h: float = 0.03, lam0: float = 1e-3,
                 best = ev
             else:
                 lam, rejected = lam * 4, rejected + 1
-                if rejected >= refresh_after:
+                if refresh_after and rejected >= refresh_after:
                     jac.estimate(ev)
                     rejected = 0
     except Converged:
