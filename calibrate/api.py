@@ -68,8 +68,9 @@ def problem_record(problem: Problem, measure_desc: dict, method: str, seed: int)
 def print_progress(ev, obj) -> None:
     errs = obj.errors_pct(ev)
     txt = ", ".join(f"{n} {v:.4g} ({errs[n]:+.1f} %)" for n, v in zip(obj.names, ev.properties))
-    tag = " (from history)" if ev.replayed else ""
-    print(f"[{len(obj.evaluations):3d}] {ev.kind:8s} tests {ev.simulated_tests:4d}  {ev.wall_s:6.1f} s  {txt}{tag}",
+    prior = any(ev is e for e in obj.prior)
+    tag = " (warm start: the earlier run's)" if prior else " (from history)" if ev.replayed else ""
+    print(f"[{len(obj.evaluations):3d}] {ev.kind:8s} tests {obj.simulated_tests:4d}  {ev.wall_s:6.1f} s  {txt}{tag}",
           file=sys.stderr, flush=True)
 
 
@@ -214,7 +215,8 @@ def make_report(problem: Problem, obj: Objective, result: Result, params: MicroP
             "ties": dict(problem.space.ties), "evaluations": len(obj.evaluations),
             "simulated_tests": obj.simulated_tests, "wall_s": wall_s, "stopped": result.stopped,
             "met": result.met, "derivatives": result.derivatives, "notes": result.notes,
-            "replayed_evaluations": sum(e.replayed for e in obj.evaluations), "params_file": None}
+            "replayed_evaluations": sum(e.replayed for e in obj.evaluations),
+            "warm_start_evaluations": len(obj.prior), "params_file": None}
 
 
 def format_report(report: dict) -> str:

@@ -19,7 +19,7 @@ import pytest
 import jaxdem  # noqa: F401  (float64)
 from calibrate import api
 from calibrate.cli import main as cli_main
-from calibrate.history import History
+from calibrate.history import Evaluation, History
 from calibrate.jacobian import SecantJacobian, exact_directions
 from calibrate.objective import LabMeasure, Measurement, Objective
 from calibrate.space import Space, parse_space
@@ -455,3 +455,85 @@ def test_shipped_parameter_files_load_by_name(tmp_path, monkeypatch):
     toml.parent.mkdir()
     toml.write_text('[targets]\nE_GPa = 1.0\n[parameters]\nfree = ["Ebar_c"]\nstart = "calibrated-300"\n')
     assert api.load_problem(toml).space.start.Ebar_c == 1.9e9  # not in sub/: the shipped one
+
+
+# --- warm start: the first Jacobian fitted to an earlier run ----------------------------
+
+def test_regressed_jacobian_of_an_affine_objective_is_exact_and_averages_noise():
+    """Residuals affine in u: the weighted least-squares Jacobian equals the true one
+    from any spanning set of points; with zero-mean noise on the points it is closer to the
+    truth than a forward difference with the same noise."""
+    prob = _problem()
+    rng = np.random.default_rng(0)
+    n, m = len(prob.space.names), len(prob.targets)
+    Jtrue, r0 = rng.normal(size=(m, n)), rng.normal(size=m) * 0.1
+    u_c = prob.space.u0()
+
+    def affine(u, noise=0.0):
+        r = r0 + Jtrue @ (u - u_c) + noise * rng.normal(size=m)
+        return Evaluation(u=u, values_SI=u, properties=r, per_seed=r[:, None], residuals=r, simulated_tests=1,
+                          wall_s=0.0, elapsed_s=0.0, elastic=False, kind="point")
+
+    class Plain:  # no exact directions: every entry is fitted
+        targets, space, names = prob.targets, Space(FREE, scale_density=False), tuple(t.name for t in prob.targets)
+
+    pts = [affine(u_c + 0.1 * rng.normal(size=n)) for _ in range(12)]
+    jac = SecantJacobian(Plain, 0.03)
+    assert jac.directions == []
+    assert jac.regress(pts, affine(u_c))
+    np.testing.assert_allclose(jac.J, Jtrue, atol=1e-10)
+    assert not SecantJacobian(Plain, 0.03).regress(pts[:n], affine(u_c))  # n points + intercept: too few
+
+    errs_fit, errs_fd = [], []
+    for _ in range(20):
+        noisy = [affine(u_c + 0.05 * rng.normal(size=n), noise=1e-3) for _ in range(40)]
+        jf = SecantJacobian(Plain, 0.03)
+        jf.regress(noisy, affine(u_c, 1e-3))
+        c = affine(u_c, 1e-3)
+        fd = np.column_stack([(affine(u_c + 0.03 * e, 1e-3).residuals - c.residuals) / 0.03 for e in np.eye(n)])
+        errs_fit.append(np.abs(jf.J - Jtrue).max())
+        errs_fd.append(np.abs(fd - Jtrue).max())
+    assert np.median(errs_fit) < 0.5 * np.median(errs_fd)
+
+
+def test_warm_start_continues_from_the_best_earlier_evaluation_without_differences(tmp_path):
+    prob = _problem(tol=0.2)
+    first = api.calibrate(prob, "gd", measure=synthetic, budget=6, out=tmp_path / "a")
+    assert first.result.stopped == "budget"
+    best_u = first.result.best.u
+    seen = []
+
+    def spy(p, k):
+        seen.append(p)
+        return synthetic(p, k)
+
+    spy.__name__ = "synthetic"
+    warm = api.calibrate(prob, "gd", measure=spy, budget=40, out=tmp_path / "b",
+                         warm_start=tmp_path / "a" / "history.h5", refresh_after=0)
+    evs = warm.result.evaluations
+    np.testing.assert_array_equal(evs[0].u, best_u)  # started where the earlier run was best, for free
+    assert warm.report["warm_start_evaluations"] == 6
+    assert warm.result.stopped == "tolerance"
+    assert [e.kind for e in evs[1:]] == ["point"] * (len(evs) - 1)  # no differenced column
+    assert warm.report["simulated_tests"] == len(seen) == len(evs) - 1  # the earlier run's tests are not counted
+    with h5py.File(tmp_path / "b" / "history.h5", "r") as f:
+        assert json.loads(f.attrs["problem"])["warm_start"]["evaluations"] == 6
+    with pytest.raises(ValueError, match="warm start .*differs in targets"):
+        api.calibrate(_problem(tol=1.0), "gd", measure=synthetic, warm_start=tmp_path / "a" / "history.h5")
+    with pytest.raises(ValueError, match="warm start .*missing.h5: no such history file"):
+        api.calibrate(prob, "gd", measure=synthetic, warm_start=tmp_path / "missing.h5")
+
+
+def test_trust_radius_bounds_every_step_and_refresh_zero_never_redifferences():
+    prob = _problem(tol=0.05)
+    cal = api.calibrate(prob, "gd", measure=synthetic, budget=60, max_step=0.05, refresh_after=0)
+    evs = cal.result.evaluations
+    kinds = [e.kind for e in evs]
+    assert "jacobian" not in kinds[kinds.index("point", 1):]
+    points = [e for e in evs if e.kind == "point"]
+    accepted, steps = points[0], []
+    for p in points[1:]:  # every step starts at the last accepted point
+        steps.append(np.abs(p.u - accepted.u).max())
+        accepted = p if p.cost < accepted.cost else accepted
+    assert len(steps) > 3 and max(steps) <= 0.05 + 1e-12
+    assert cal.result.stopped == "tolerance"
