@@ -77,7 +77,7 @@ def print_progress(ev, obj) -> None:
 def calibrate(problem: Problem, method: str = "gd", particles: int = 2000, seeds=(0,), budget: int | None = None,
               seed: int = 0, out=None, measure=None, samples=None, test_kw: dict | None = None,
               progress: bool | callable = False, resume: bool = True, validate_seeds=(), tensile: str = "centre",
-              warm_start=None, **method_kw) -> Calibration:
+              warm_start=None, joint_d_min_m: float | None = None, **method_kw) -> Calibration:
     """Calibrate the free parameters of ``problem`` to its targets (see module docstring).
 
     seeds: the sample seeds averaged in every evaluation; seed: the optimiser's (random
@@ -89,6 +89,8 @@ def calibrate(problem: Problem, method: str = "gd", particles: int = 2000, seeds
     warm_start: the ``history.h5`` of an earlier run of the same problem: the run starts at
     its best evaluation, and ``gd`` fits its first Jacobian to its evaluations (none of
     them counts in the budget; docs/calibration.md "Warm start").
+    joint_d_min_m: the smallest particle diameter of the joint tests' cylinders (default
+    ``jaxdem.lab.samples.DEFAULT_D_MIN_M``).
     """
     overlap = set(int(s) for s in validate_seeds) & set(int(s) for s in seeds)
     if overlap:
@@ -97,7 +99,8 @@ def calibrate(problem: Problem, method: str = "gd", particles: int = 2000, seeds
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     custom = measure
     if measure is None:
-        measure = LabMeasure([t.name for t in problem.targets], particles, seeds, samples, test_kw, tensile=tensile)
+        measure = LabMeasure([t.name for t in problem.targets], particles, seeds, samples, test_kw,
+                             joint_d_min_m=joint_d_min_m, tensile=tensile)
         desc, n_samples = measure.describe(), len(measure.seeds)
     else:
         desc, n_samples = {"custom": getattr(measure, "__name__", type(measure).__name__),
@@ -173,7 +176,8 @@ def properties_and_derivatives(problem: Problem, params: MicroParams | None = No
         space = Space(space.names, params, {n: space.bounds[n] for n in space.names}, space.ties,
                       space.scale_density)
     if measure is None:
-        measure = LabMeasure([t.name for t in problem.targets], particles, seeds, samples, test_kw, tensile=tensile)
+        measure = LabMeasure([t.name for t in problem.targets], particles, seeds, samples, test_kw,
+                             joint_d_min_m=joint_d_min_m, tensile=tensile)
     obj = Objective(problem.targets, space, measure, len(tuple(seeds)))
     ev = obj(space.u0())
     jac = SecantJacobian(obj, h)

@@ -1,6 +1,6 @@
 """Command line: ``python -m calibrate run [TARGETS.toml] [--method gd|adam|nelder-mead|cmaes|bo]
 [--particles N] [--seeds S [S ...]] [--validate-seeds S ...] [--budget K] [--seed S] [--rate R]
-[--tensile centre|isrm] [--warm-start HISTORY.h5] [--refresh-after K] [--max-step S] [--out DIR]
+[--tensile centre|isrm] [--joint-dmin MM] [--warm-start HISTORY.h5] [--refresh-after K] [--max-step S] [--out DIR]
 [--json]``.
 
 Progress on stderr (one line per evaluation: properties, errors, wall time); at the end a
@@ -54,6 +54,8 @@ def parser() -> argparse.ArgumentParser:
                    help="tensile strength: centre = Hondros' centre stress of a disc split between 60 deg jaws "
                         "(default), isrm = 2P/(pi D t) with the ISRM jaws (crushes under the jaws at <= 8,000 "
                         "particles; docs/calibration.md)")
+    r.add_argument("--joint-dmin", type=positive_float("--joint-dmin"), default=None, metavar="MM",
+                   help="smallest particle diameter of the joint tests' cylinders, mm (default 5.5; the paper's 2.7)")
     r.add_argument("--warm-start", default=None, metavar="HISTORY.h5",
                    help="start at the best evaluation of an earlier run of the same problem; gd fits its first "
                         "Jacobian to that run's evaluations (none counts in --budget)")
@@ -91,7 +93,8 @@ def _main(args) -> int:
         cal = api.calibrate(problem, args.method, args.particles, tuple(args.seeds), args.budget, args.seed,
                             args.out, test_kw=test_kw, progress=True,
                             validate_seeds=tuple(args.validate_seeds), tensile=args.tensile,
-                            warm_start=args.warm_start, **gd_kw)
+                            warm_start=args.warm_start, **gd_kw,
+                            joint_d_min_m=None if args.joint_dmin is None else args.joint_dmin / 1000)
     except ValueError as e:
         print(f"calibrate: error: {e}", file=sys.stderr)
         return 2

@@ -343,12 +343,13 @@ def test_cli_run_writes_params_history_and_json(tmp_path, capsys, monkeypatch):
     made = []
 
     class Synthetic:
-        def __init__(self, names, particles, seeds, samples=None, test_kw=None, tensile="centre"):
-            self.seeds, self.tensile = tuple(seeds), tensile
+        def __init__(self, names, particles, seeds, samples=None, test_kw=None, joint_d_min_m=None,
+                     tensile="centre"):
+            self.seeds, self.tensile, self.d_min = tuple(seeds), tensile, joint_d_min_m
             made.append(tensile)
 
         def describe(self):
-            return {"synthetic": list(self.seeds), "tensile": self.tensile}
+            return {"synthetic": list(self.seeds), "tensile": self.tensile, "joint_d_min_m": self.d_min}
 
         def __call__(self, p, k):
             return synthetic(p, k)
@@ -378,6 +379,10 @@ def test_cli_run_writes_params_history_and_json(tmp_path, capsys, monkeypatch):
     assert cli_main(args + ["--tensile", "isrm"]) == 2  # another tensile definition: not this history
     assert "history" in capsys.readouterr().err
     assert cli_main(args[:-2] + [str(tmp_path / "isrm"), "--json", "--tensile", "isrm"]) == 0 and made[-1] == "isrm"
+    capsys.readouterr()
+    assert cli_main(args[:-2] + [str(tmp_path / "fine"), "--json", "--joint-dmin", "2.7"]) == 0
+    with h5py.File(tmp_path / "fine" / "history.h5", "r") as f:  # the joint tests' resolution, in mm
+        assert json.loads(f.attrs["problem"])["measure"]["joint_d_min_m"] == pytest.approx(0.0027)
     capsys.readouterr()
 
 
