@@ -61,7 +61,7 @@ class Calibration:
 def problem_record(problem: Problem, measure_desc: dict, method: str, seed: int) -> dict:
     """What must be the same to resume from a history."""
     return {"targets": [[t.name, t.value, t.weight, t.tolerance_pct] for t in problem.targets],
-            "space": problem.space.describe(), "start": repr(problem.space.start), "measure": measure_desc,
+            "space": problem.space.describe(), "start": problem.space.start.settings_repr(), "measure": measure_desc,
             "method": method, "seed": int(seed)}
 
 

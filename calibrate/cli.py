@@ -1,6 +1,7 @@
 """Command line: ``python -m calibrate run [TARGETS.toml] [--method gd|adam|nelder-mead|cmaes|bo]
 [--particles N] [--seeds S [S ...]] [--validate-seeds S ...] [--budget K] [--seed S] [--rate R]
-[--tensile centre|isrm] [--joint-dmin MM] [--warm-start HISTORY.h5] [--refresh-after K] [--max-step S] [--out DIR]
+[--tensile centre|isrm] [--joint-dmin MM] [--warm-start HISTORY.h5] [--refresh-after K] [--max-step S]
+[--difference-step H] [--out DIR]
 [--json]``.
 
 Progress on stderr (one line per evaluation: properties, errors, wall time); at the end a
@@ -62,8 +63,11 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--refresh-after", type=number("--refresh-after", int, 0, strict=False), default=2,
                    help="gd: re-difference the Jacobian after this many rejected steps in a row (0: never, "
                         "Broyden updates only)")
-    r.add_argument("--max-step", type=positive_float("--max-step"), default=None,
-                   help="gd: largest step in any coordinate u (ln p for log parameters); default unbounded")
+    r.add_argument("--max-step", type=positive_float("--max-step"), default=1.0,
+                   help="gd: largest step in any coordinate u (ln p for log parameters; default 1)")
+    r.add_argument("--difference-step", type=positive_float("--difference-step"), default=0.03, metavar="H",
+                   help="gd, adam: forward-difference step in u (default 0.03); larger where one sample's noise "
+                        "hides the slope")
     r.add_argument("--out", default="results/calibration", help="folder: history.h5 (resumed), params.toml, "
                                                                "report.json")
     r.add_argument("--json", action="store_true", help="print one JSON object")
@@ -90,6 +94,8 @@ def _main(args) -> int:
             _baseline_import(args.method)
         test_kw = {} if args.rate is None else {"strain_rate": args.rate}
         gd_kw = {"refresh_after": args.refresh_after, "max_step": args.max_step} if args.method == "gd" else {}
+        if args.method in ("gd", "adam"):
+            gd_kw["h"] = args.difference_step
         cal = api.calibrate(problem, args.method, args.particles, tuple(args.seeds), args.budget, args.seed,
                             args.out, test_kw=test_kw, progress=True,
                             validate_seeds=tuple(args.validate_seeds), tensile=args.tensile,

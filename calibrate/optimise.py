@@ -76,7 +76,7 @@ def _uncertainty(obj: Objective, jac: SecantJacobian, ev: Evaluation) -> dict | 
 
 
 def levenberg_marquardt(obj: Objective, u0, h: float = 0.03, lam0: float = 1e-3, max_iter: int = 100,
-                        refresh_after: int | None = 2, scale_floor: float = 0.1, max_step: float | None = None,
+                        refresh_after: int | None = 2, scale_floor: float = 0.1, max_step: float | None = 1.0,
                         **_) -> Result:
     """Levenberg-Marquardt (Marquardt's diagonal scaling) on the residuals in u, bounded by
     projection: a step that leaves the box is clipped, and the parameters held at a bound
@@ -84,7 +84,7 @@ def levenberg_marquardt(obj: Objective, u0, h: float = 0.03, lam0: float = 1e-3,
     (accepted: / 3); ``refresh_after`` rejections in a row re-difference the Jacobian
     (None or 0: never; the rejected steps' Broyden updates are all it learns from them).
     ``max_step``: the largest step in any coordinate of u (a trust radius; the step is
-    scaled down to it), None: unbounded. With ``obj.prior`` (a warm start) the first
+    scaled down to it; default 1: a factor e per step for a log parameter), None: unbounded. With ``obj.prior`` (a warm start) the first
     Jacobian is fitted to those evaluations (``SecantJacobian.regress``), no differences,
     where they span every column.
 

@@ -53,6 +53,7 @@ for _keys in (_TOML_KEYS, _TOML_JOINT_KEYS):
 DEFAULT_BOUNDS: dict[str, tuple[float, float]] = {
     "E_c": (1e7, 1e11), "Ebar_c": (1e7, 1e11), "k_ratio": (1.0, 10.0), "k_ratio_bar": (1.0, 10.0),
     "friction": (0.05, 2.0), "bond_strength_mean": (1e5, 1e8), "bond_strength_std": (1e4, 5e7),
+    "bond_cohesion_ratio": (0.1, 10.0),
     "radius_multiplier": (0.3, 1.5), "friction_angle_bar_deg": (0.0, 60.0), "beta": (0.0, 1.0),
     "damping": (0.05, 0.9), "wall_friction": (0.01, 1.0),
     "joint_friction": (0.05, 2.0), "joint_k_n": (1e7, 1e13), "joint_k_s": (1e7, 1e13), "joint_B": (10.0, 1e6),
@@ -61,14 +62,13 @@ DEFAULT_BOUNDS: dict[str, tuple[float, float]] = {
 INTACT_FREE = ("Ebar_c", "k_ratio_bar", "friction", "bond_strength_mean", "bond_strength_std",
                "radius_multiplier", "friction_angle_bar_deg")
 JOINT_FREE = ("joint_friction", "joint_k_n", "joint_k_s", "joint_B")
-# The paper's ties; pairs whose fields MicroParams lacks are skipped (one strength field today).
-PAPER_TIES = {"E_c": "Ebar_c", "k_ratio": "k_ratio_bar",
-              "bond_cohesion_mean": "bond_strength_mean", "bond_cohesion_std": "bond_strength_std"}
+# The paper's ties (its third, cohesion = tensile strength of the bonds, is
+# bond_cohesion_ratio = 1, the default while that ratio is not free).
+PAPER_TIES = {"E_c": "Ebar_c", "k_ratio": "k_ratio_bar"}
 FIELDS = tuple(f.name for f in fields(MicroParams))
 # Parameters with the dimension of a modulus or a stress (the similarity direction scales
 # them all; joint_B, 1/m, does not scale).
-STRESS_LIKE = ("E_c", "Ebar_c", "bond_strength_mean", "bond_strength_std", "bond_cohesion_mean",
-               "bond_cohesion_std", "joint_k_n", "joint_k_s")
+STRESS_LIKE = ("E_c", "Ebar_c", "bond_strength_mean", "bond_strength_std", "joint_k_n", "joint_k_s")
 
 
 def default_ties() -> dict[str, str]:

@@ -50,7 +50,8 @@ BOND_STRENGTH_FLOOR = 0.01  # strengths are floored (clipped) at 1 % of the mean
 def bond_strengths(sample: Sample, params: MicroParams,
                    floor_fraction: float = BOND_STRENGTH_FLOOR) -> tuple[np.ndarray, np.ndarray]:
     """(tensile strength, cohesion) per bond, (B,) each (Pa): mean + std x score, each
-    floored at ``floor_fraction`` x mean (docs/model.md §8).
+    floored at ``floor_fraction`` x mean, the cohesion then x ``bond_cohesion_ratio``
+    (docs/model.md §8).
 
     The tensile score is the sample's ``bond_score`` z_t; the cohesion's is
     rho z_t + sqrt(1 - rho^2) z_c with z_c the independent ``bond_score_cohesion`` and
@@ -59,8 +60,9 @@ def bond_strengths(sample: Sample, params: MicroParams,
     rho = params.bond_strength_correlation
     z_c = rho * sample.bond_score + np.sqrt(1 - rho**2) * sample.bond_score_cohesion
     floor = floor_fraction * params.bond_strength_mean
-    return tuple(np.maximum(params.bond_strength_mean + params.bond_strength_std * z, floor)
-                 for z in (sample.bond_score, z_c))
+    t, c = (np.maximum(params.bond_strength_mean + params.bond_strength_std * z, floor)
+            for z in (sample.bond_score, z_c))
+    return t, c * params.bond_cohesion_ratio
 
 
 def to_state(

@@ -132,7 +132,7 @@ def _scores(state: SimState, params: MicroParams, names) -> tuple:
                          f"(got {params.bond_strength_std} Pa): the per-bond scores come from the state")
     h = state.bonds.history
     return tuple((s - params.bond_strength_mean) / params.bond_strength_std
-                 for s in (h.tensile_strength, h.cohesion))
+                 for s in (h.tensile_strength, h.cohesion / params.bond_cohesion_ratio))
 
 
 def apply_params(x, names, state: SimState, model: Model, scores: tuple, base: dict) -> tuple[SimState, Model]:
@@ -152,6 +152,7 @@ def apply_params(x, names, state: SimState, model: Model, scores: tuple, base: d
         v.update({n: x[k] for k, n in enumerate(names)})
         # Bonds floored at genesis (far below 4 standard deviations) get slope 1 here.
         t, c = (v["bond_strength_mean"] + v["bond_strength_std"] * z for z in scores)
+        c = c * v["bond_cohesion_ratio"]
         h = state.bonds.history.replace(tensile_strength=t, cohesion=c)
         state = state.replace(bonds=state.bonds.replace(history=h))
     return state, model
@@ -182,7 +183,7 @@ def prepare(state, params, names, n_records, record_every, dt, softening, dampin
                          "must be positive integers")
     model = make_model(params, dt, state.particles.pos.dtype, softening, damping_smoothing)
     scores = _scores(state, params, names)
-    base = {n: float(getattr(params, n)) for n in _STRENGTH}
+    base = {n: float(getattr(params, n)) for n in _STRENGTH + ("bond_cohesion_ratio",)}
     x0 = np.array([float(getattr(params, n)) for n in names])
     return names, model, scores, base, x0
 

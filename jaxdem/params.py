@@ -26,7 +26,9 @@ class MicroParams:
     bond_strength_mean, bond_strength_std: Pa (of the tensile strength and of the cohesion,
     per bond); bond_strength_correlation: correlation rho in [-1, 1] of a bond's tensile
     strength and cohesion scores (0: independent draws, PFC's; 1: one draw, tensile =
-    cohesion; ``genesis.bond_strengths``);
+    cohesion; ``genesis.bond_strengths``); bond_cohesion_ratio: the bonds' cohesion over
+    their tensile strength, mean and spread alike (PFC's pb_coh / pb_ten; 1: the paper's
+    tie, tensile strength = cohesion);
     radius_multiplier: lambda_bar; beta: moment contribution to edge stresses in [0, 1];
     friction_angle_bar_deg: bond friction angle phi_bar (deg); density: kg/m^3;
     damping: local damping alpha; wall_friction: mu of sphere-wall contacts.
@@ -43,6 +45,7 @@ class MicroParams:
     bond_strength_mean: float = 4.4e6
     bond_strength_std: float = 1.1e6
     bond_strength_correlation: float = 0.0
+    bond_cohesion_ratio: float = 1.0
     radius_multiplier: float = 1.0
     beta: float = 1.0
     friction_angle_bar_deg: float = 0.0
@@ -57,7 +60,8 @@ class MicroParams:
     joint_radius_multiplier: float = 1.0
 
     def __post_init__(self):
-        positive = ["E_c", "Ebar_c", "k_ratio", "k_ratio_bar", "bond_strength_mean", "radius_multiplier", "density",
+        positive = ["E_c", "Ebar_c", "k_ratio", "k_ratio_bar", "bond_strength_mean", "bond_cohesion_ratio",
+                    "radius_multiplier", "density",
                     "joint_k_n", "joint_k_s", "joint_radius_multiplier"]
         for f in fields(self):
             v = getattr(self, f.name)
@@ -80,6 +84,17 @@ class MicroParams:
         if not 0 <= self.friction_angle_bar_deg < 90:
             raise ValueError(f"micro-parameter friction_angle_bar_deg must be in [0, 90), got {self.friction_angle_bar_deg!r}")
 
+    def as_settings(self) -> dict:
+        """The fields as a dict for result keys (``provenance.run_key``): every field but
+        those added after results were keyed, while at the value that reproduces them
+        (``ADDED_LATER``), so that the keys of earlier results stay valid."""
+        return {f.name: getattr(self, f.name) for f in fields(self)
+                if ADDED_LATER.get(f.name, object()) != getattr(self, f.name)}
+
+    def settings_repr(self) -> str:
+        """``repr`` over ``as_settings`` (the calibration histories' record of the start)."""
+        return "MicroParams(" + ", ".join(f"{k}={v!r}" for k, v in self.as_settings().items()) + ")"
+
     def model(self, dt: float, dtype=jnp.float64, softening: float = 0.0) -> Model:
         """The engine's Model pytree for timestep ``dt`` (s)."""
         a = lambda x: jnp.asarray(x, dtype)
@@ -100,12 +115,17 @@ class MicroParams:
         )
 
 
+# Fields added after results were keyed -> the value that reproduces those results.
+ADDED_LATER = {"bond_cohesion_ratio": 1.0}
+
+
 # Names in the TOML file (user units) -> (MicroParams field, factor to SI).
 _TOML_KEYS = {
     "E_c_GPa": ("E_c", 1e9), "Ebar_c_GPa": ("Ebar_c", 1e9), "k_ratio": ("k_ratio", 1.0),
     "k_ratio_bar": ("k_ratio_bar", 1.0), "friction": ("friction", 1.0),
     "bond_strength_mean_MPa": ("bond_strength_mean", 1e6), "bond_strength_std_MPa": ("bond_strength_std", 1e6),
     "bond_strength_correlation": ("bond_strength_correlation", 1.0),
+    "bond_cohesion_ratio": ("bond_cohesion_ratio", 1.0),
     "radius_multiplier": ("radius_multiplier", 1.0), "beta": ("beta", 1.0),
     "bond_friction_angle_deg": ("friction_angle_bar_deg", 1.0), "density_kg_m3": ("density", 1.0),
     "damping": ("damping", 1.0), "wall_friction": ("wall_friction", 1.0),

@@ -3,6 +3,7 @@ bond with ``bond_strength_correlation`` = 1 (docs/model.md §8), against the nor
 from __future__ import annotations
 
 import dataclasses
+import json
 from math import erf, sqrt
 from pathlib import Path
 
@@ -107,3 +108,38 @@ def test_bond_strength_correlation_bad_input_and_toml(tmp_path):
     (tmp_path / "bad.toml").write_text("[rock]\nbond_strength_correlation = 2.0\n")
     with pytest.raises(ValueError, match="bad.toml.*bond_strength_correlation"):
         load_toml(tmp_path / "bad.toml")
+
+
+def test_cohesion_ratio_scales_the_cohesion_alone_and_round_trips(tmp_path):
+    """PFC's pb_coh / pb_ten: the cohesion of every bond x r (floor included), the tensile
+    strength unchanged; the differentiable path recovers the same scores from the state."""
+    s = _bonds(2000)
+    t1, c1 = genesis.bond_strengths(s, MicroParams())
+    t2, c2 = genesis.bond_strengths(s, MicroParams(bond_cohesion_ratio=0.6))
+    assert np.array_equal(t1, t2)
+    np.testing.assert_allclose(c2, 0.6 * c1, rtol=1e-15)
+    from jaxdem import grad
+    p = MicroParams(bond_cohesion_ratio=0.6)
+    state = genesis.to_state(load_sample(DATA), p)
+    z_t, z_c = grad._scores(state, p, ("bond_strength_mean",))
+    t, c = genesis.bond_strengths(load_sample(DATA), p)
+    h = state.bonds.history  # in pair-key order: compare as sets of values
+    np.testing.assert_allclose(np.sort(np.asarray(z_c)), np.sort((c / 0.6 - 4.4e6) / 1.1e6), rtol=1e-12)
+    np.testing.assert_allclose(np.sort(np.asarray(h.cohesion)), np.sort(c), rtol=1e-15)
+    with pytest.raises(ValueError, match="bond_cohesion_ratio must be positive, got 0"):
+        MicroParams(bond_cohesion_ratio=0.0)
+    (tmp_path / "p.toml").write_text(dump_toml(p))
+    assert load_toml(tmp_path / "p.toml").bond_cohesion_ratio == 0.6
+
+
+def test_results_keyed_before_the_cohesion_ratio_keep_their_keys():
+    """A field added later is left out of the result keys at its old value (the ratio 1):
+    the parameter records of results committed before it existed are reproduced exactly,
+    and another ratio gives another record."""
+    root = Path(__file__).parents[1] / "benchmarks" / "results" / "resolution" / "ks29_N1000" / "results"
+    stored = json.loads(next(iter(sorted(root.glob("*.json")))).read_text())["settings"]["params"]
+    assert "bond_cohesion_ratio" not in stored
+    p = MicroParams(**stored)
+    assert p.as_settings() == stored
+    assert dataclasses.replace(p, bond_cohesion_ratio=0.8).as_settings() == {**stored, "bond_cohesion_ratio": 0.8}
+    assert p.settings_repr() == repr(p).replace(", bond_cohesion_ratio=1.0", "")

@@ -55,7 +55,7 @@ def settings(spec: TestSpec, plan: Plan, params: MicroParams) -> dict:
         "test": spec.kind, "sigma3_MPa": spec.sigma3_MPa, "sigma2_MPa": spec.sigma2_MPa,
         "joints": spec.block, "joint_spacing_m": plan.joint_spacing_m if spec.block != INTACT else None,
         "joints_per_set": plan.joints_per_set if spec.block != INTACT else None,
-        "params": dataclasses.asdict(params), "particles": plan.particles, "seed": plan.seed,
+        "params": params.as_settings(), "particles": plan.particles, "seed": plan.seed,
         "strain_rate_per_s": plan.strain_rate_per_s, "strain_limit": plan.strain_limit,
         "equilibrium_tol": plan.equilibrium_tol, "record_every": plan.record_every, "drop_to": DROP_TO,
         "dtype": "float64",

@@ -162,7 +162,7 @@ def run_settings(kind: str, sample: Sample, params: MicroParams, sigma3_MPa: flo
                  strain_rate: float, joint_sets=(), joint_sides_checking: bool = True, **rest) -> dict:
     """Everything that decides a stage-table test's result (``provenance.run_key`` hashes
     it; ``rest``: the timestep rule, end of test, recording, dtype, ...)."""
-    return {"test": kind, "sigma3_MPa": float(sigma3_MPa), "sigma2_MPa": float(sigma2_MPa), "params": vars(params),
+    return {"test": kind, "sigma3_MPa": float(sigma3_MPa), "sigma2_MPa": float(sigma2_MPa), "params": params.as_settings(),
             "particles": sample.n_particles, "seed": sample.seed, "sample_sha256": sample_digest(sample),
             "strain_rate_per_s": float(strain_rate), "joints": "+".join(js.label for js in joint_sets),
             "joint_sets": [dataclasses.asdict(js) for js in joint_sets],

@@ -172,14 +172,14 @@ def direct_shear(
     path = rf = None
     tag = "" if joint_sides_checking else "_noJSC"
     if out is not None:
-        settings = {"test": KIND, "normal_MPa": float(normal_MPa), "params": vars(params),
+        settings = {"test": KIND, "normal_MPa": float(normal_MPa), "params": params.as_settings(),
                     "particles": sample.n_particles, "seed": sample.seed, "sample_sha256": sample_digest(sample),
                     "shear_rate_m_per_s": rate, "shear_displacement_m": u_max, "grip_gap": grip_gap,
                     "joint_sides_checking": bool(joint_sides_checking), "dt_safety": dt_safety,
                     "record_every": record_every, "normal_max_steps": normal_max_steps, "dtype": jnp.dtype(dtype).name}
         key = run_key(settings)
         path = Path(out) / f"direct-shear_sn-{normal_MPa:g}_N{sample.n_particles}_seed{sample.seed}{tag}_{key}.h5"
-        rf = ResultFile(path, key=key, settings=settings, checkpoint_s=None, attrs={"test": KIND, "normal_MPa": normal_MPa, "params": vars(params),
+        rf = ResultFile(path, key=key, settings=settings, checkpoint_s=None, attrs={"test": KIND, "normal_MPa": normal_MPa, "params": params.as_settings(),
                                "sample": sample.report, "dt_s": dt, "shear_rate_m_per_s": rate,
                                "shear_displacement_m": u_max, "joint_sides_checking": bool(joint_sides_checking),
                                "grip_gap_R_max": grip_gap, "area_m2": area, "area": "nominal pi D^2 / 4"})

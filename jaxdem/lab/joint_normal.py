@@ -150,14 +150,14 @@ def joint_normal(
         record_every = measure.record_interval(top / ROCK_E_PA / (rate * dt), LOADING_ROWS)
     path = rf = None
     if out is not None:
-        settings = {"test": KIND, "max_stress_MPa": float(max_stress_MPa), "params": vars(params),
+        settings = {"test": KIND, "max_stress_MPa": float(max_stress_MPa), "params": params.as_settings(),
                     "particles": sample.n_particles, "seed": sample.seed, "sample_sha256": sample_digest(sample),
                     "strain_rate_per_s": rate, "fit_range": [lo_f, hi_f], "dt_safety": dt_safety,
                     "joint_sides_checking": bool(joint_sides_checking), "record_every": record_every,
                     "max_steps": max_steps, "dtype": jnp.dtype(dtype).name}
         key = run_key(settings)
         path = Path(out) / f"joint-normal_max-{max_stress_MPa:g}_N{sample.n_particles}_seed{sample.seed}_{key}.h5"
-        rf = ResultFile(path, key=key, settings=settings, checkpoint_s=None, attrs={"test": KIND, "max_stress_MPa": max_stress_MPa, "params": vars(params),
+        rf = ResultFile(path, key=key, settings=settings, checkpoint_s=None, attrs={"test": KIND, "max_stress_MPa": max_stress_MPa, "params": params.as_settings(),
                                "sample": sample.report, "dt_s": dt, "strain_rate_per_s": rate,
                                "joint_sides_checking": bool(joint_sides_checking), "area_m2": area,
                                "area": "nominal pi D^2 / 4"})
