@@ -11,6 +11,8 @@ place of the lab tests (cheap studies of the optimisers; the test suite does so)
 """
 from __future__ import annotations
 
+import dataclasses
+import json
 import sys
 import time
 from dataclasses import dataclass
@@ -65,6 +67,36 @@ def problem_record(problem: Problem, measure_desc: dict, method: str, seed: int)
             "method": method, "seed": int(seed)}
 
 
+def warm_start_evaluations(path, record: dict, space: Space) -> tuple:
+    """The evaluations of the history at ``path`` in the coordinates of ``space``. Its free
+    parameters must be among this space's, with the same ties and density rule; the ones
+    it did not free were at the (common) start's values, and are placed there."""
+    old, evs = History.prior(path, record)
+    old_space = old["space"]
+    missing = sorted(set(old_space["free"]) - set(space.names))
+    if missing:
+        raise ValueError(f"warm start {path}: its free parameters {missing} are not free here")
+    for k in ("ties", "scale_density"):
+        if old_space.get(k) != json.loads(json.dumps(space.describe()))[k]:
+            raise ValueError(f"warm start {path}: a history of a different calibration (differs in space.{k})")
+    out = []
+    lo, hi = space.u_bounds
+    bounds = json.loads(json.dumps(space.describe()))["bounds_SI"]
+    # A coordinate with the same bounds is the same coordinate: copied, not recomputed.
+    same = [(j, old_space["free"].index(n)) for j, n in enumerate(space.names)
+            if n in old_space["free"] and old_space["bounds_SI"][n] == bounds[n]]
+    for e in evs:
+        given = dict(zip(old_space["free"], e.values_SI))
+        v = np.array([given.get(n, float(getattr(space.start, n))) for n in space.names])
+        u = space.to_u(v)
+        for j, k in same:
+            u[j], v[j] = e.u[k], e.values_SI[k]
+        if np.any(u < lo - 1e-12) or np.any(u > hi + 1e-12):
+            continue  # outside this space's bounds: not a point of this problem
+        out.append(dataclasses.replace(e, u=u, values_SI=v))
+    return tuple(out)
+
+
 def print_progress(ev, obj) -> None:
     errs = obj.errors_pct(ev)
     txt = ", ".join(f"{n} {v:.4g} ({errs[n]:+.1f} %)" for n, v in zip(obj.names, ev.properties))
@@ -86,8 +118,9 @@ def calibrate(problem: Problem, method: str = "gd", particles: int = 2000, seeds
     validate_seeds: sample seeds the calibration did not use, on which the result is run
     again (``validate``; its tests are not counted in the budget), reported under "validation".
     tensile: the tensile strength's definition (``objective.TENSILE``: "centre" or "isrm").
-    warm_start: the ``history.h5`` of an earlier run of the same problem: the run starts at
-    its best evaluation, and ``gd`` fits its first Jacobian to its evaluations (none of
+    warm_start: the ``history.h5`` (or a list of them) of earlier runs of the same targets,
+    start and measure, whose free parameters are among this problem's: the run starts at
+    their best evaluation, and ``gd`` fits its first Jacobian to their evaluations (none of
     them counts in the budget; docs/calibration.md "Warm start").
     joint_d_min_m: the smallest particle diameter of the joint tests' cylinders (default
     ``jaxdem.lab.samples.DEFAULT_D_MIN_M``).
@@ -110,11 +143,12 @@ def calibrate(problem: Problem, method: str = "gd", particles: int = 2000, seeds
     record = problem_record(problem, desc, method, seed)
     prior, u0 = (), problem.space.u0()
     if warm_start is not None:
-        prior = tuple(History.prior(warm_start, record))
+        files = [warm_start] if isinstance(warm_start, (str, Path)) else list(warm_start)
+        prior = sum((warm_start_evaluations(f, record, problem.space) for f in files), ())
         if not prior:
-            raise ValueError(f"warm start {warm_start}: the history holds no evaluation")
+            raise ValueError(f"warm start {', '.join(map(str, files))}: no evaluation in these bounds")
         u0 = min(prior, key=lambda e: e.cost).u
-        record["warm_start"] = {"file": str(warm_start), "evaluations": len(prior)}
+        record["warm_start"] = {"files": [str(f) for f in files], "evaluations": len(prior)}
     history = History(hist_path, record, resume=resume)
     prog = print_progress if progress is True else (progress or None)
     obj = Objective(problem.targets, problem.space, measure, n_samples, budget, history, prog, prior)

@@ -1,6 +1,6 @@
 """Command line: ``python -m calibrate run [TARGETS.toml] [--method gd|adam|nelder-mead|cmaes|bo]
 [--particles N] [--seeds S [S ...]] [--validate-seeds S ...] [--budget K] [--seed S] [--rate R]
-[--tensile centre|isrm] [--joint-dmin MM] [--warm-start HISTORY.h5] [--refresh-after K] [--max-step S]
+[--tensile centre|isrm] [--joint-dmin MM] [--warm-start HISTORY.h5 ...] [--refresh-after K] [--max-step S]
 [--difference-step H] [--out DIR]
 [--json]``.
 
@@ -57,9 +57,9 @@ def parser() -> argparse.ArgumentParser:
                         "particles; docs/calibration.md)")
     r.add_argument("--joint-dmin", type=positive_float("--joint-dmin"), default=None, metavar="MM",
                    help="smallest particle diameter of the joint tests' cylinders, mm (default 5.5; the paper's 2.7)")
-    r.add_argument("--warm-start", default=None, metavar="HISTORY.h5",
-                   help="start at the best evaluation of an earlier run of the same problem; gd fits its first "
-                        "Jacobian to that run's evaluations (none counts in --budget)")
+    r.add_argument("--warm-start", default=None, nargs="+", metavar="HISTORY.h5",
+                   help="start at the best evaluation of earlier runs of the same targets (their free parameters "
+                        "among these); gd fits its first Jacobian to their evaluations (none counts in --budget)")
     r.add_argument("--refresh-after", type=number("--refresh-after", int, 0, strict=False), default=2,
                    help="gd: re-difference the Jacobian after this many rejected steps in a row (0: never, "
                         "Broyden updates only)")

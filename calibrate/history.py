@@ -104,9 +104,10 @@ class History:
         os.replace(tmp, self.path)
 
     @classmethod
-    def prior(cls, path, problem: dict) -> list[Evaluation]:
-        """The evaluations of an earlier calibration of the same problem (a warm start):
-        the same targets, free parameters, start and measure; the method may differ."""
+    def prior(cls, path, problem: dict) -> tuple[dict, list[Evaluation]]:
+        """(its record, its evaluations) of an earlier calibration of the same targets,
+        start and measure (a warm start; the method and the free parameters may differ:
+        ``calibrate.api.warm_start_evaluations`` maps them)."""
         path = Path(path)
         if not path.is_file():
             raise ValueError(f"warm start {path}: no such history file")
@@ -117,12 +118,12 @@ class History:
             raise ValueError(f"warm start {path}: unreadable history ({e})") from None
         if old is None:
             raise ValueError(f"warm start {path}: not a calibration history")
-        same = ("targets", "space", "start", "measure")
+        same = ("targets", "start", "measure")
         diff = [k for k in same if old.get(k) != json.loads(json.dumps(problem)).get(k)]
         if diff:
             raise ValueError(f"warm start {path}: a history of a different calibration (differs in "
                              f"{', '.join(diff)})")
-        return cls(path, old).evaluations
+        return old, cls(path, old).evaluations
 
     def find(self, u: np.ndarray) -> Evaluation | None:
         """The recorded evaluation at exactly these coordinates (replay after a resume)."""

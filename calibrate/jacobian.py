@@ -150,13 +150,14 @@ class SecantJacobian:
                     self.JB[i, k] = t.weight / abs(t.value) * d.slopes[t.name] * ev.properties[i]
                     self.exact[i, k] = True
 
-    def estimate(self, ev: Evaluation) -> np.ndarray:
+    def estimate(self, ev: Evaluation, only=None) -> np.ndarray:
         """The Jacobian at ``ev``: exact entries, forward differences for every column that
-        is not exact in all rows (one evaluation each). Returns J (m, n)."""
+        is not exact in all rows (one evaluation each); ``only`` (n,) bool: difference just
+        those columns (the rest as they are). Returns J (m, n)."""
         self._exact_entries(ev)
         lo, hi = self.obj.space.u_bounds
         for k in range(self.D.shape[1]):
-            if self.exact[:, k].all():
+            if self.exact[:, k].all() or (only is not None and not only[k]):
                 continue
             d = self.D[:, k]
             step = self.h
@@ -176,34 +177,42 @@ class SecantJacobian:
             self.differenced[k] = True
         return self.J
 
-    def regress(self, evaluations, centre: Evaluation, radius: float = 0.2) -> bool:
+    def regress(self, evaluations, centre: Evaluation, radius: float = 0.2) -> np.ndarray:
         """The Jacobian at ``centre`` from earlier evaluations (a previous run's history),
         no runs: exact entries as in ``estimate``, every other entry from a weighted
         least-squares fit of an affine model r = r0 + JB alpha over the evaluations,
         weights 1 / (1 + (|u - u_c| / radius)^2). The intercept r0 is fitted too, so the
         centre's own noise is averaged like everyone else's; with many more points than
         columns the fit averages the runs' noise that a forward difference keeps.
-        False (nothing changed) where the points do not span every inexact column."""
+        Returns (n,) bool: the basis columns it did not determine, because no point moves
+        along them (a parameter the earlier run held fixed) - for ``estimate(only=)``; all
+        True (nothing changed) where the other columns are not spanned either."""
+        n = self.D.shape[1]
         pts = [e for e in evaluations if np.all(np.isfinite(e.residuals))]
-        if len(pts) < self.D.shape[1] + 1:
-            return False
+        if not pts:
+            return np.ones(n, bool)
         du = np.stack([e.u - centre.u for e in pts])
         A = du @ self.Dinv.T                       # (K, n): the points in the basis
         R = np.stack([e.residuals for e in pts])   # (K, m)
+        missing = np.abs(A).max(axis=0) < 1e-12
         sw = np.sqrt(1.0 / (1.0 + (np.linalg.norm(du, axis=1) / radius) ** 2))
         JB, exact = self.JB.copy(), self.exact.copy()
         self._exact_entries(centre)
         for i in range(R.shape[1]):
-            free = ~self.exact[i]
-            y = R[:, i] - A[:, ~free] @ self.JB[i, ~free]
+            free = ~self.exact[i] & ~missing
+            known = self.exact[i]
+            y = R[:, i] - A[:, known] @ self.JB[i, known]
             X = np.column_stack([np.ones(len(pts)), A[:, free]])
-            coef, _, rank, _ = np.linalg.lstsq(X * sw[:, None], y * sw, rcond=None)
+            if len(pts) < X.shape[1]:
+                rank = -1
+            else:
+                coef, _, rank, _ = np.linalg.lstsq(X * sw[:, None], y * sw, rcond=None)
             if rank < X.shape[1]:
                 self.JB, self.exact = JB, exact
-                return False
+                return np.ones(n, bool)
             self.JB[i, free] = coef[1:]
-        self.differenced[:] = True
-        return True
+        self.differenced |= ~missing
+        return missing & ~self.exact.all(axis=0)
 
     def update(self, old: Evaluation, new: Evaluation) -> np.ndarray:
         """Broyden's update from the step old -> new (no runs): each row's inexact entries

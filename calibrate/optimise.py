@@ -85,8 +85,8 @@ def levenberg_marquardt(obj: Objective, u0, h: float = 0.03, lam0: float = 1e-3,
     (None or 0: never; the rejected steps' Broyden updates are all it learns from them).
     ``max_step``: the largest step in any coordinate of u (a trust radius; the step is
     scaled down to it; default 1: a factor e per step for a log parameter), None: unbounded. With ``obj.prior`` (a warm start) the first
-    Jacobian is fitted to those evaluations (``SecantJacobian.regress``), no differences,
-    where they span every column.
+    Jacobian is fitted to those evaluations (``SecantJacobian.regress``), and only the
+    columns along which none of them moved are differenced.
 
     The scaling of a coordinate is at least ``scale_floor`` x the largest (of diag J^T J):
     Marquardt's pure scaling normalises every column, so a column that is only the runs'
@@ -102,7 +102,9 @@ def levenberg_marquardt(obj: Objective, u0, h: float = 0.03, lam0: float = 1e-3,
     try:
         ev = f(obj.space.clip(u0))
         best = ev
-        if not (obj.prior and jac.regress(obj.prior, ev)):
+        if obj.prior:  # a warm start: fitted, and differenced only where the earlier run did not move
+            jac.estimate(ev, only=jac.regress(obj.prior, ev))
+        else:
             jac.estimate(ev)
         lam, rejected = lam0, 0
         lo, hi = obj.space.u_bounds

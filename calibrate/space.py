@@ -60,7 +60,7 @@ DEFAULT_BOUNDS: dict[str, tuple[float, float]] = {
     "joint_dilation_deg": (0.0, 30.0), "joint_radius_multiplier": (0.3, 1.5),
 }
 INTACT_FREE = ("Ebar_c", "k_ratio_bar", "friction", "bond_strength_mean", "bond_strength_std",
-               "radius_multiplier", "friction_angle_bar_deg")
+               "bond_cohesion_ratio", "radius_multiplier", "friction_angle_bar_deg")
 JOINT_FREE = ("joint_friction", "joint_k_n", "joint_k_s", "joint_B")
 # The paper's ties (its third, cohesion = tensile strength of the bonds, is
 # bond_cohesion_ratio = 1, the default while that ratio is not free).

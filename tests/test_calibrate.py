@@ -485,9 +485,9 @@ def test_regressed_jacobian_of_an_affine_objective_is_exact_and_averages_noise()
     pts = [affine(u_c + 0.1 * rng.normal(size=n)) for _ in range(12)]
     jac = SecantJacobian(Plain, 0.03)
     assert jac.directions == []
-    assert jac.regress(pts, affine(u_c))
+    assert not jac.regress(pts, affine(u_c)).any()  # every column determined
     np.testing.assert_allclose(jac.J, Jtrue, atol=1e-10)
-    assert not SecantJacobian(Plain, 0.03).regress(pts[:n], affine(u_c))  # n points + intercept: too few
+    assert SecantJacobian(Plain, 0.03).regress(pts[:n], affine(u_c)).all()  # n points + intercept: too few
 
     errs_fit, errs_fd = [], []
     for _ in range(20):
@@ -542,3 +542,23 @@ def test_trust_radius_bounds_every_step_and_refresh_zero_never_redifferences():
         accepted = p if p.cost < accepted.cost else accepted
     assert len(steps) > 3 and max(steps) <= 0.05 + 1e-12
     assert cal.result.stopped == "tolerance"
+
+
+def test_warm_start_from_a_run_with_fewer_free_parameters_differences_only_the_new_ones(tmp_path):
+    """The earlier run held the contact friction at its start value: its evaluations are
+    placed in the larger space, the fitted columns kept, and the friction's column alone
+    is differenced (one evaluation)."""
+    fewer = _problem(tol=0.2, free=tuple(f for f in FREE if f != "friction"))
+    api.calibrate(fewer, "gd", measure=synthetic, budget=8, out=tmp_path / "a")
+    full = _problem(tol=0.2)
+    warm = api.calibrate(full, "gd", measure=synthetic, budget=40, warm_start=tmp_path / "a" / "history.h5")
+    kinds = [e.kind for e in warm.result.evaluations]
+    assert kinds.count("jacobian") == 1 and kinds.index("jacobian") == 1
+    assert warm.result.stopped == "tolerance"
+    with pytest.raises(ValueError, match=r"its free parameters \['friction'\] are not free here"):
+        api.calibrate(fewer, "gd", measure=synthetic, warm_start=_history_of(full, tmp_path / "d"))
+
+
+def _history_of(problem, out):
+    api.calibrate(problem, "gd", measure=synthetic, budget=3, out=out)
+    return out / "history.h5"
