@@ -8,6 +8,10 @@ written by
 and prints, per (joint system, test), S_r at each resolution and its difference from the
 finest resolution run, then the smallest resolution whose every S_r is within
 ``--tolerance`` (default 3 %) of the finest; draws docs/figures/resolution_sr.png.
+Tables of other sample seeds, ``<prefix>N<particles>_seed<s>/`` (plans with
+``[loading] seed = s``; the plain folder is seed 0), make S_r a seed mean: the table
+then gives the mean, the seeds' standard deviation and the standard error of the
+difference from the finest, and the check is made on the means.
 
     python benchmarks/resolution_chart.py [--tolerance 3] [--prefix ks29_ --title "k_s^J 29 GPa/m"] [--out PNG]
 """
@@ -23,12 +27,12 @@ RESULTS = HERE / "results" / "resolution"
 TESTS = ("triaxial", "polyaxial", "biaxial")
 
 
-def ratios(results: Path = RESULTS, prefix: str = "") -> dict[int, dict[tuple[str, str], float]]:
-    """{particles: {(system, test): S_r}} over the done jointed rows of each table
-    ``<prefix>N<particles>/database.csv``."""
-    out = {}
+def ratios(results: Path = RESULTS, prefix: str = "") -> dict[int, dict[tuple[str, str], list[float]]]:
+    """{particles: {(system, test): [S_r of each seed]}} over the done jointed rows of each
+    table ``<prefix>N<particles>[_seed<s>]/database.csv`` (seeds in ascending order)."""
+    found = {}
     for table in sorted(results.glob(f"{prefix}N*/database.csv")):
-        m = re.fullmatch(re.escape(prefix) + r"N(\d+)", table.parent.name)
+        m = re.fullmatch(re.escape(prefix) + r"N(\d+)(?:_seed(\d+))?", table.parent.name)
         if not m:
             continue
         rows = {}
@@ -36,18 +40,34 @@ def ratios(results: Path = RESULTS, prefix: str = "") -> dict[int, dict[tuple[st
             if r["status"] == "done" and r["system"] and r["sigma_I_MPa"]:
                 rows[(r["system"], r["test"])] = float(r["sigma1_MPa"]) / float(r["sigma_I_MPa"])
         if rows:
-            out[int(m.group(1))] = rows
+            found[(int(m.group(1)), int(m.group(2) or 0))] = rows
+    out = {}
+    for (n, _seed), rows in sorted(found.items()):
+        for k, v in rows.items():
+            out.setdefault(n, {}).setdefault(k, []).append(v)
     return out
 
 
+def _mean(v):
+    return sum(v) / len(v)
+
+
+def _sem(v):
+    """Standard error of the mean (0 for one seed: unknown, shown as such)."""
+    if len(v) < 2:
+        return 0.0
+    m = _mean(v)
+    return (sum((x - m) ** 2 for x in v) / (len(v) - 1) / len(v)) ** 0.5
+
+
 def smallest_converged(sr: dict[int, dict], tolerance_pct: float) -> tuple[int | None, dict[int, float]]:
-    """The smallest resolution whose S_r all lie within tolerance of the finest's (on the
-    cases both have), and each resolution's largest difference in %."""
+    """The smallest resolution whose seed-mean S_r all lie within tolerance of the
+    finest's (on the cases both have), and each resolution's largest difference in %."""
     finest = max(sr)
     worst = {}
     for n, rows in sr.items():
         common = set(rows) & set(sr[finest])
-        worst[n] = max(abs(rows[k] / sr[finest][k] - 1) * 100 for k in common)
+        worst[n] = max(abs(_mean(rows[k]) / _mean(sr[finest][k]) - 1) * 100 for k in common)
     ok = [n for n in sorted(sr) if worst[n] <= tolerance_pct]
     return (ok[0] if ok else None), worst
 
@@ -66,14 +86,18 @@ def chart(sr: dict[int, dict], path: Path, title: str) -> Path:
         for test, marker in zip(TESTS, "osD"):
             pts = [(n, sr[n][(system, test)]) for n in ns if (system, test) in sr[n]]
             if pts:
-                ax.plot(*zip(*pts), marker=marker, label=test)
+                line = ax.errorbar([n for n, _ in pts], [_mean(v) for _, v in pts], [_sem(v) for _, v in pts],
+                                   marker=marker, capsize=3, label=test)
+                for n, v in pts:  # each seed, faint
+                    if len(v) > 1:
+                        ax.plot([n] * len(v), v, marker, color=line[0].get_color(), alpha=0.3, ms=4)
         ax.set_xscale("log")
         ax.set_xticks(ns, [f"{n:,}" for n in ns])
         ax.minorticks_off()
         ax.set_title(system)
         ax.set_xlabel("particles in the 160 mm cube")
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel("S_r = sigma_J / sigma_I")
+    axes[0].set_ylabel("S_r = sigma_J / sigma_I (seed mean +- s.e.)")
     axes[0].legend(fontsize=8)
     fig.suptitle(f"Strength ratio against resolution (sigma_3 = 0.2 UCS, 0.1 /s; {title})", fontsize=9)
     fig.tight_layout()
@@ -97,12 +121,25 @@ def main(argv=None) -> int:
         return 6
     finest = max(sr)
     ns = sorted(sr)
-    print("| system | test | " + " | ".join(f"{n:,}" for n in ns) + f" | difference from {finest:,} (%) |")
+    seeds = {n: max(len(v) for v in sr[n].values()) for n in ns}
+    print("| system | test | " + " | ".join(f"{n:,} ({seeds[n]} seed{'s' * (seeds[n] > 1)})" for n in ns)
+          + f" | mean difference from {finest:,} +- s.e. (%) |")
     print("|---|---|" + "---|" * len(ns) + "---|")
     for key in sorted(sr[finest]):
-        vals = [sr[n].get(key) for n in ns]
-        diffs = ", ".join(f"{(v / sr[finest][key] - 1) * 100:+.1f}" for n, v in zip(ns, vals) if v is not None and n != finest)
-        print(f"| {key[0]} | {key[1]} | " + " | ".join("" if v is None else f"{v:.3f}" for v in vals) + f" | {diffs} |")
+        f = sr[finest][key]
+        cells, diffs = [], []
+        for n in ns:
+            v = sr[n].get(key)
+            if v is None:
+                cells.append("")
+                continue
+            cells.append(f"{_mean(v):.3f}" + (f" +- {(_sem(v) * len(v) ** 0.5):.3f}" if len(v) > 1 else ""))
+            if n != finest:
+                d = (_mean(v) / _mean(f) - 1) * 100
+                se = 100 * _mean(v) / _mean(f) * ((_sem(v) / _mean(v)) ** 2 + (_sem(f) / _mean(f)) ** 2) ** 0.5
+                diffs.append(f"{d:+.1f}" + (f" +- {se:.1f}" if se else ""))
+        print(f"| {key[0]} | {key[1]} | " + " | ".join(cells) + f" | {', '.join(diffs)} |")
+    print("(a cell: the seed mean +- the seeds' standard deviation)")
     n_ok, worst = smallest_converged(sr, a.tolerance)
     print("largest |S_r / S_r(finest) - 1|: " + ", ".join(f"{n:,}: {w:.1f} %" for n, w in sorted(worst.items())))
     print(f"smallest resolution within {a.tolerance:g} % of {finest:,} particles: "
