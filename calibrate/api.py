@@ -180,11 +180,14 @@ def calibrate(problem: Problem, method: str = "gd", particles: int = 2000, seeds
 def params_header(report: dict, desc: dict) -> str:
     """Comment lines of a calibrated parameter file: how it was made (method, resolution,
     seeds, tests, time, why it stopped) and, per target, achieved, error and tolerance."""
+    from jaxdem.lab.samples import DEFAULT_D_MIN_M
     lines = [f"calibrated by python -m calibrate: {report['method']}, {report['evaluations']} evaluations, "
              f"{report['simulated_tests']} simulated tests, {report['wall_s']:.0f} s, stopped: {report['stopped']}",
              f"resolution: {desc.get('particles', 'custom')} particles, sample seeds {desc.get('seeds')}"
              + (f", tensile strength: {desc['tensile']}" if "tensile" in desc else "")
-             + (f", test options {desc['test_kw']}" if desc.get("test_kw") else ""),
+             + (f", test options {desc['test_kw']}" if desc.get("test_kw") else "")
+             + (f", joint tests at D_min {1e3 * (desc.get('joint_d_min_m') or DEFAULT_D_MIN_M):g} mm"
+                if set(desc.get("groups", ())) & {"joint_normal", "direct_shear"} else ""),
              "property: target, achieved (error %, tolerance %)" + ("" if report["met"] else
                                                                    "  -- NOT all within tolerance")]
     for n, p in report["properties"].items():

@@ -562,3 +562,14 @@ def test_warm_start_from_a_run_with_fewer_free_parameters_differences_only_the_n
 def _history_of(problem, out):
     api.calibrate(problem, "gd", measure=synthetic, budget=3, out=out)
     return out / "history.h5"
+
+
+def test_params_header_names_the_joint_tests_resolution():
+    rep = {"method": "gd", "evaluations": 1, "simulated_tests": 3, "wall_s": 1.0, "stopped": "tolerance",
+           "met": True, "properties": {}}
+    joint = api.params_header(rep, {"particles": 2000, "seeds": [0], "groups": ["direct_shear"],
+                                    "joint_d_min_m": None})
+    assert "joint tests at D_min 5.5 mm" in joint
+    assert "D_min 2.7 mm" in api.params_header(rep, {"particles": 2000, "seeds": [0], "groups": ["joint_normal"],
+                                                     "joint_d_min_m": 0.0027})
+    assert "D_min" not in api.params_header(rep, {"particles": 2000, "seeds": [0], "groups": ["macro"]})
