@@ -97,7 +97,7 @@ def chart(sr: dict[int, dict], path: Path, title: str) -> Path:
         ax.set_title(system)
         ax.set_xlabel("particles in the 160 mm cube")
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel("S_r = sigma_J / sigma_I (seed mean +- s.e.)")
+    axes[0].set_ylabel("S_r = sigma_J / sigma_I\n(seed mean +- s.e.)")
     axes[0].legend(fontsize=8)
     fig.suptitle(f"Strength ratio against resolution (sigma_3 = 0.2 UCS, 0.1 /s; {title})", fontsize=9)
     fig.tight_layout()
