@@ -109,7 +109,8 @@ def print_progress(ev, obj) -> None:
 def calibrate(problem: Problem, method: str = "gd", particles: int = 2000, seeds=(0,), budget: int | None = None,
               seed: int = 0, out=None, measure=None, samples=None, test_kw: dict | None = None,
               progress: bool | callable = False, resume: bool = True, validate_seeds=(), tensile: str = "centre",
-              warm_start=None, joint_d_min_m: float | None = None, **method_kw) -> Calibration:
+              warm_start=None, joint_d_min_m: float | None = None, joint_kw: dict | None = None,
+              **method_kw) -> Calibration:
     """Calibrate the free parameters of ``problem`` to its targets (see module docstring).
 
     seeds: the sample seeds averaged in every evaluation; seed: the optimiser's (random
@@ -123,7 +124,8 @@ def calibrate(problem: Problem, method: str = "gd", particles: int = 2000, seeds
     their best evaluation, and ``gd`` fits its first Jacobian to their evaluations (none of
     them counts in the budget; docs/calibration.md "Warm start").
     joint_d_min_m: the smallest particle diameter of the joint tests' cylinders (default
-    ``jaxdem.lab.samples.DEFAULT_D_MIN_M``).
+    ``jaxdem.lab.samples.DEFAULT_D_MIN_M``); joint_kw: options of the joint tests (e.g.
+    ``{"strain_rate": 1.0}`` for the joint normal test).
     """
     overlap = set(int(s) for s in validate_seeds) & set(int(s) for s in seeds)
     if overlap:
@@ -133,7 +135,8 @@ def calibrate(problem: Problem, method: str = "gd", particles: int = 2000, seeds
     custom = measure
     if measure is None:
         measure = LabMeasure([t.name for t in problem.targets], particles, seeds, samples, test_kw,
-                             joint_d_min_m=joint_d_min_m, tensile=tensile)
+                             joint_d_min_m=joint_d_min_m, tensile=tensile,
+                             **({"joint_kw": joint_kw} if joint_kw else {}))
         desc, n_samples = measure.describe(), len(measure.seeds)
     else:
         desc, n_samples = {"custom": getattr(measure, "__name__", type(measure).__name__),
@@ -214,7 +217,8 @@ def properties_and_derivatives(problem: Problem, params: MicroParams | None = No
                       space.scale_density)
     if measure is None:
         measure = LabMeasure([t.name for t in problem.targets], particles, seeds, samples, test_kw,
-                             joint_d_min_m=joint_d_min_m, tensile=tensile)
+                             joint_d_min_m=joint_d_min_m, tensile=tensile,
+                             **({"joint_kw": joint_kw} if joint_kw else {}))
     obj = Objective(problem.targets, space, measure, len(tuple(seeds)))
     ev = obj(space.u0())
     jac = SecantJacobian(obj, h)

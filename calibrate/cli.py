@@ -1,6 +1,6 @@
 """Command line: ``python -m calibrate run [TARGETS.toml] [--method gd|adam|nelder-mead|cmaes|bo]
 [--particles N] [--seeds S [S ...]] [--validate-seeds S ...] [--budget K] [--seed S] [--rate R]
-[--tensile centre|isrm] [--joint-dmin MM] [--warm-start HISTORY.h5 ...] [--refresh-after K] [--max-step S]
+[--tensile centre|isrm] [--joint-dmin MM] [--joint-rate R] [--warm-start HISTORY.h5 ...] [--refresh-after K] [--max-step S]
 [--difference-step H] [--out DIR]
 [--json]``.
 
@@ -57,6 +57,9 @@ def parser() -> argparse.ArgumentParser:
                         "particles; docs/calibration.md)")
     r.add_argument("--joint-dmin", type=positive_float("--joint-dmin"), default=None, metavar="MM",
                    help="smallest particle diameter of the joint tests' cylinders, mm (default 5.5; the paper's 2.7)")
+    r.add_argument("--joint-rate", type=positive_float("--joint-rate"), default=None, metavar="R",
+                   help="axial strain rate of the joint normal test, 1/s (default 0.1; B is the same at 1 and "
+                        "0.2 /s, docs/calibration.md)")
     r.add_argument("--warm-start", default=None, nargs="+", metavar="HISTORY.h5",
                    help="start at the best evaluation of earlier runs of the same targets (their free parameters "
                         "among these); gd fits its first Jacobian to their evaluations (none counts in --budget)")
@@ -100,7 +103,8 @@ def _main(args) -> int:
                             args.out, test_kw=test_kw, progress=True,
                             validate_seeds=tuple(args.validate_seeds), tensile=args.tensile,
                             warm_start=args.warm_start, **gd_kw,
-                            joint_d_min_m=None if args.joint_dmin is None else args.joint_dmin / 1000)
+                            joint_d_min_m=None if args.joint_dmin is None else args.joint_dmin / 1000,
+                            joint_kw=None if args.joint_rate is None else {"strain_rate": args.joint_rate})
     except ValueError as e:
         print(f"calibrate: error: {e}", file=sys.stderr)
         return 2

@@ -112,6 +112,8 @@ class LabMeasure:
              "seeds": list(self.seeds), "test_kw": {k: repr(v) for k, v in sorted(self.test_kw.items())},
              "joint_d_min_m": self.joint_d_min_m, "shear_normal_MPa": list(self.shear_normal_MPa),
              "groups": sorted(self.groups), "tensile": self.tensile}
+        if self.joint_kw:  # only then: the records of runs before the option stay as they were
+            d["joint_kw"] = {k: repr(v) for k, v in sorted(self.joint_kw.items())}
         if "joint_normal" in self.groups:
             d["joint_normal_strain_limit"] = self.joint_normal_strain_limit
         if self._cylinders:

@@ -344,12 +344,13 @@ def test_cli_run_writes_params_history_and_json(tmp_path, capsys, monkeypatch):
 
     class Synthetic:
         def __init__(self, names, particles, seeds, samples=None, test_kw=None, joint_d_min_m=None,
-                     tensile="centre"):
-            self.seeds, self.tensile, self.d_min = tuple(seeds), tensile, joint_d_min_m
+                     tensile="centre", joint_kw=None):
+            self.seeds, self.tensile, self.d_min, self.joint_kw = tuple(seeds), tensile, joint_d_min_m, joint_kw
             made.append(tensile)
 
         def describe(self):
-            return {"synthetic": list(self.seeds), "tensile": self.tensile, "joint_d_min_m": self.d_min}
+            return {"synthetic": list(self.seeds), "tensile": self.tensile, "joint_d_min_m": self.d_min,
+                    "joint_kw": self.joint_kw}
 
         def __call__(self, p, k):
             return synthetic(p, k)
@@ -383,6 +384,10 @@ def test_cli_run_writes_params_history_and_json(tmp_path, capsys, monkeypatch):
     assert cli_main(args[:-2] + [str(tmp_path / "fine"), "--json", "--joint-dmin", "2.7"]) == 0
     with h5py.File(tmp_path / "fine" / "history.h5", "r") as f:  # the joint tests' resolution, in mm
         assert json.loads(f.attrs["problem"])["measure"]["joint_d_min_m"] == pytest.approx(0.0027)
+    capsys.readouterr()
+    assert cli_main(args[:-2] + [str(tmp_path / "fast"), "--json", "--joint-rate", "1"]) == 0
+    with h5py.File(tmp_path / "fast" / "history.h5", "r") as f:
+        assert json.loads(f.attrs["problem"])["measure"]["joint_kw"] == {"strain_rate": 1.0}
     capsys.readouterr()
 
 
