@@ -144,17 +144,19 @@ def calibrate(problem: Problem, method: str = "gd", particles: int = 2000, seeds
     out = None if out is None else Path(out)
     hist_path = None if out is None else out / "history.h5"
     record = problem_record(problem, desc, method, seed)
-    prior, u0 = (), problem.space.u0()
+    prior, u0, reusable = (), problem.space.u0(), True
     if warm_start is not None:
         files = [warm_start] if isinstance(warm_start, (str, Path)) else list(warm_start)
         prior = sum((warm_start_evaluations(f, record, problem.space) for f in files), ())
         if not prior:
             raise ValueError(f"warm start {', '.join(map(str, files))}: no evaluation in these bounds")
         u0 = min(prior, key=lambda e: e.cost).u
+        # Points measured on other sample seeds are fitted, not reused: the start is measured again.
+        reusable = all(History.prior(f, record)[0]["measure"].get("seeds") == desc.get("seeds") for f in files)
         record["warm_start"] = {"files": [str(f) for f in files], "evaluations": len(prior)}
     history = History(hist_path, record, resume=resume)
     prog = print_progress if progress is True else (progress or None)
-    obj = Objective(problem.targets, problem.space, measure, n_samples, budget, history, prog, prior)
+    obj = Objective(problem.targets, problem.space, measure, n_samples, budget, history, prog, prior, reusable)
     t0 = time.perf_counter()
     runner = RUNNERS[method]
     kw = dict(method_kw)

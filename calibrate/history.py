@@ -107,7 +107,8 @@ class History:
     def prior(cls, path, problem: dict) -> tuple[dict, list[Evaluation]]:
         """(its record, its evaluations) of an earlier calibration of the same targets,
         start and measure (a warm start; the method and the free parameters may differ:
-        ``calibrate.api.warm_start_evaluations`` maps them)."""
+        ``calibrate.api.warm_start_evaluations`` maps them; so may the measure's sample
+        seeds, and then the evaluations are only fitted, never reused as points)."""
         path = Path(path)
         if not path.is_file():
             raise ValueError(f"warm start {path}: no such history file")
@@ -119,7 +120,9 @@ class History:
         if old is None:
             raise ValueError(f"warm start {path}: not a calibration history")
         same = ("targets", "start", "measure")
-        diff = [k for k in same if old.get(k) != json.loads(json.dumps(problem)).get(k)]
+        new = json.loads(json.dumps(problem))
+        unseeded = [{**d.get("measure", {}), "seeds": None} for d in (old, new)]
+        diff = [k for k in same if old.get(k) != new.get(k) and not (k == "measure" and unseeded[0] == unseeded[1])]
         if diff:
             raise ValueError(f"warm start {path}: a history of a different calibration (differs in "
                              f"{', '.join(diff)})")

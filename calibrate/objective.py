@@ -188,6 +188,10 @@ class Objective:
     would pass it (at the cost of the one before) raises BudgetExhausted; the first always runs. history: the ``History`` every evaluation is
     appended to; an evaluation it already holds (same coordinates, after a resume) is
     replayed from it without simulating. progress(evaluation, objective): called after each.
+    prior: evaluations of earlier runs this one warm-starts from: a point among them is
+    free (no simulated test, not in the budget) and they are what
+    ``SecantJacobian.regress`` fits; prior_reusable False (earlier runs on other sample
+    seeds): they are only fitted, every point is measured.
     """
 
     targets: tuple[Target, ...]
@@ -198,6 +202,7 @@ class Objective:
     history: History | None = None
     progress: Callable | None = None
     prior: tuple = ()
+    prior_reusable: bool = True
     simulated_tests: int = 0
     evaluations: list = field(default_factory=list)
     _t0: float = field(default_factory=time.perf_counter)
@@ -226,8 +231,8 @@ class Objective:
         for e in self.evaluations:  # the same point again (a simplex revisiting it): free
             if np.array_equal(e.u, u):
                 return e
-        for e in self.prior:  # measured by the earlier run this one starts from
-            if np.array_equal(e.u, u):
+        for e in self.prior:  # measured by the earlier run this one starts from (on these seeds)
+            if self.prior_reusable and np.array_equal(e.u, u):
                 self.evaluations.append(e)
                 if self.progress:
                     self.progress(e, self)

@@ -578,3 +578,21 @@ def test_params_header_names_the_joint_tests_resolution():
     assert "D_min 2.7 mm" in api.params_header(rep, {"particles": 2000, "seeds": [0], "groups": ["joint_normal"],
                                                      "joint_d_min_m": 0.0027})
     assert "D_min" not in api.params_header(rep, {"particles": 2000, "seeds": [0], "groups": ["macro"]})
+
+
+def test_warm_start_from_other_seeds_fits_the_earlier_points_and_measures_the_start_again(tmp_path):
+    prob = _problem(tol=0.2)
+    api.calibrate(prob, "gd", measure=synthetic, seeds=(0,), budget=6, out=tmp_path / "one")
+    seen = []
+
+    def spy(p, k):
+        seen.append(k)
+        return synthetic(p, k)
+
+    spy.__name__ = "synthetic"
+    two = api.calibrate(prob, "gd", measure=spy, seeds=(0, 1), budget=60, out=tmp_path / "two",
+                        warm_start=tmp_path / "one" / "history.h5")
+    evs = two.result.evaluations
+    assert evs[0].per_seed.shape[1] == 2 and seen[:2] == [0, 1]  # the start measured on both seeds
+    assert "jacobian" not in [e.kind for e in evs]  # the Jacobian fitted to the one-seed points
+    assert two.result.stopped == "tolerance" and two.report["simulated_tests"] == len(seen)
