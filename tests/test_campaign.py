@@ -161,8 +161,13 @@ def test_the_manifest_key_changes_with_every_setting_that_decides_a_result(tiny)
                manifest.key(spec, dataclasses.replace(plan, record_every=20), MicroParams()),
                manifest.key(spec, dataclasses.replace(plan, rate_schedule_fast=3.0), MicroParams())]
     assert len({base, *changed}) == 1 + len(changed)
+    # Every field decides the key, but those added after results were keyed (ADDED_LATER)
+    # are left out at the value that reproduces those results, so that their keys stay valid.
+    from jaxdem.params import ADDED_LATER
     assert set(manifest.settings(spec, plan, MicroParams())["params"]) == {
-        f.name for f in dataclasses.fields(MicroParams)}
+        f.name for f in dataclasses.fields(MicroParams)} - set(ADDED_LATER)
+    later = {n: manifest.key(spec, plan, MicroParams(**{n: 0.9 * v})) for n, v in ADDED_LATER.items()}
+    assert len({base, *changed, *later.values()}) == 1 + len(changed) + len(later)
 
 
 def test_the_table_round_trips_into_criteria(tiny, capsys):
