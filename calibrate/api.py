@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import sys
 import time
 from dataclasses import dataclass
@@ -67,10 +68,24 @@ def problem_record(problem: Problem, measure_desc: dict, method: str, seed: int)
             "method": method, "seed": int(seed)}
 
 
+def _record_start(record: dict) -> dict:
+    """{field: value} of a history record's start (``MicroParams.settings_repr``)."""
+    return {k: float(v) for k, v in re.findall(r"(\w+)=([-+0-9.eE]+|inf|nan)", record.get("start", ""))}
+
+
+def warm_start_source(record: dict, seeds: bool = True) -> str:
+    """The level a run's points share: its measure (with or without the sample seeds) and start."""
+    m = dict(record.get("measure", {}))
+    if not seeds:
+        m.pop("seeds", None)
+    return json.dumps({"measure": m, "start": record.get("start")}, sort_keys=True)
+
+
 def warm_start_evaluations(path, record: dict, space: Space) -> tuple:
-    """The evaluations of the history at ``path`` in the coordinates of ``space``. Its free
-    parameters must be among this space's, with the same ties and density rule; the ones
-    it did not free were at the (common) start's values, and are placed there."""
+    """The evaluations of the history at ``path`` in the coordinates of ``space``, each
+    tagged with its run's ``warm_start_source``. Its free parameters must be among this
+    space's, with the same ties and density rule; the ones it did not free were at its
+    start's values, and are placed there."""
     old, evs = History.prior(path, record)
     old_space = old["space"]
     missing = sorted(set(old_space["free"]) - set(space.names))
@@ -82,18 +97,20 @@ def warm_start_evaluations(path, record: dict, space: Space) -> tuple:
     out = []
     lo, hi = space.u_bounds
     bounds = json.loads(json.dumps(space.describe()))["bounds_SI"]
+    old_start = _record_start(old)
+    source = warm_start_source(old)
     # A coordinate with the same bounds is the same coordinate: copied, not recomputed.
     same = [(j, old_space["free"].index(n)) for j, n in enumerate(space.names)
             if n in old_space["free"] and old_space["bounds_SI"][n] == bounds[n]]
     for e in evs:
         given = dict(zip(old_space["free"], e.values_SI))
-        v = np.array([given.get(n, float(getattr(space.start, n))) for n in space.names])
+        v = np.array([given.get(n, old_start.get(n, float(getattr(space.start, n)))) for n in space.names])
         u = space.to_u(v)
         for j, k in same:
             u[j], v[j] = e.u[k], e.values_SI[k]
         if np.any(u < lo - 1e-12) or np.any(u > hi + 1e-12):
             continue  # outside this space's bounds: not a point of this problem
-        out.append(dataclasses.replace(e, u=u, values_SI=v))
+        out.append(dataclasses.replace(e, u=u, values_SI=v, source=source))
     return tuple(out)
 
 
@@ -150,9 +167,14 @@ def calibrate(problem: Problem, method: str = "gd", particles: int = 2000, seeds
         prior = sum((warm_start_evaluations(f, record, problem.space) for f in files), ())
         if not prior:
             raise ValueError(f"warm start {', '.join(map(str, files))}: no evaluation in these bounds")
-        u0 = min(prior, key=lambda e: e.cost).u
-        # Points measured on other sample seeds are fitted, not reused: the start is measured again.
-        reusable = all(History.prior(f, record)[0]["measure"].get("seeds") == desc.get("seeds") for f in files)
+        # Start at the best point of runs at this resolution and start (any seeds); runs at
+        # another resolution or start give the Jacobian's slopes only, and the start is this one's.
+        level = warm_start_source(record, seeds=False)
+        near = [e for e in prior if warm_start_source(json.loads(e.source), seeds=False) == level]
+        if near:
+            u0 = min(near, key=lambda e: e.cost).u
+        # Points measured on other sample seeds or resolutions are fitted, not reused: the start is measured again.
+        reusable = all(e.source == warm_start_source(record) for e in prior)
         record["warm_start"] = {"files": [str(f) for f in files], "evaluations": len(prior)}
     history = History(hist_path, record, resume=resume)
     prog = print_progress if progress is True else (progress or None)
@@ -206,7 +228,8 @@ def params_header(report: dict, desc: dict) -> str:
 
 def properties_and_derivatives(problem: Problem, params: MicroParams | None = None, particles: int = 2000,
                                seeds=(0,), measure=None, samples=None, test_kw: dict | None = None,
-                               h: float = 0.03, tensile: str = "centre") -> dict:
+                               h: float = 0.03, tensile: str = "centre", joint_d_min_m: float | None = None,
+                               joint_kw: dict | None = None) -> dict:
     """The targeted properties at ``params`` (default: the problem's start; seed means)
     and their derivatives {property: {parameter: d y / d u}} (u = ln p for log
     parameters), as the calibration computes them (``calibrate.jacobian``: exact

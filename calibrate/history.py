@@ -25,6 +25,9 @@ import h5py
 import numpy as np
 
 FORMAT = "jaxdem-calibration-history-1"
+# What a measure may differ in and still warm-start another run: they move the level of
+# every property (another sample, another resolution), not what the tests are.
+MEASURE_LEVEL = ("seeds", "particles")
 
 
 @dataclass
@@ -42,6 +45,9 @@ class Evaluation:
     elastic: bool
     kind: str = "point"
     replayed: bool = field(default=False, compare=False)
+    # Which earlier run measured it (a warm start's points; not stored): points of one
+    # source share a level, and ``SecantJacobian.regress`` fits one intercept per source.
+    source: str = field(default="", compare=False)
 
     @property
     def cost(self) -> float:
@@ -105,10 +111,10 @@ class History:
 
     @classmethod
     def prior(cls, path, problem: dict) -> tuple[dict, list[Evaluation]]:
-        """(its record, its evaluations) of an earlier calibration of the same targets,
-        start and measure (a warm start; the method and the free parameters may differ:
-        ``calibrate.api.warm_start_evaluations`` maps them; so may the measure's sample
-        seeds, and then the evaluations are only fitted, never reused as points)."""
+        """(its record, its evaluations) of an earlier calibration of the same targets and
+        the same lab tests (a warm start). The method, the free parameters, the start
+        (``calibrate.api.warm_start_evaluations`` maps them), the sample seeds and the
+        resolution may differ: then its evaluations are only fitted, never reused as points."""
         path = Path(path)
         if not path.is_file():
             raise ValueError(f"warm start {path}: no such history file")
@@ -119,10 +125,10 @@ class History:
             raise ValueError(f"warm start {path}: unreadable history ({e})") from None
         if old is None:
             raise ValueError(f"warm start {path}: not a calibration history")
-        same = ("targets", "start", "measure")
         new = json.loads(json.dumps(problem))
-        unseeded = [{**d.get("measure", {}), "seeds": None} for d in (old, new)]
-        diff = [k for k in same if old.get(k) != new.get(k) and not (k == "measure" and unseeded[0] == unseeded[1])]
+        diff = ["targets"] if old.get("targets") != new.get("targets") else []
+        tests = [{k: v for k, v in d.get("measure", {}).items() if k not in MEASURE_LEVEL} for d in (old, new)]
+        diff += [f"measure.{k}" for k in sorted(set(tests[0]) | set(tests[1])) if tests[0].get(k) != tests[1].get(k)]
         if diff:
             raise ValueError(f"warm start {path}: a history of a different calibration (differs in "
                              f"{', '.join(diff)})")

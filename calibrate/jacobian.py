@@ -181,9 +181,11 @@ class SecantJacobian:
         """The Jacobian at ``centre`` from earlier evaluations (a previous run's history),
         no runs: exact entries as in ``estimate``, every other entry from a weighted
         least-squares fit of an affine model r = r0 + JB alpha over the evaluations,
-        weights 1 / (1 + (|u - u_c| / radius)^2). The intercept r0 is fitted too, so the
-        centre's own noise is averaged like everyone else's; with many more points than
-        columns the fit averages the runs' noise that a forward difference keeps.
+        weights 1 / (1 + (|u - u_c| / radius)^2). The intercept r0 is fitted too, one per
+        ``Evaluation.source`` (the runs of another resolution, sample or start sit at another
+        level, and only their slopes carry over), so the centre's own noise is averaged like
+        everyone else's; with many more points than columns the fit averages the runs'
+        noise that a forward difference keeps.
         Returns (n,) bool: the basis columns it did not determine, because no point moves
         along them (a parameter the earlier run held fixed) - for ``estimate(only=)``; all
         True (nothing changed) where the other columns are not spanned either."""
@@ -196,13 +198,15 @@ class SecantJacobian:
         R = np.stack([e.residuals for e in pts])   # (K, m)
         missing = np.abs(A).max(axis=0) < 1e-12
         sw = np.sqrt(1.0 / (1.0 + (np.linalg.norm(du, axis=1) / radius) ** 2))
+        sources = sorted({e.source for e in pts})
+        levels = np.array([[e.source == g for g in sources] for e in pts], float)  # one intercept each
         JB, exact = self.JB.copy(), self.exact.copy()
         self._exact_entries(centre)
         for i in range(R.shape[1]):
             free = ~self.exact[i] & ~missing
             known = self.exact[i]
             y = R[:, i] - A[:, known] @ self.JB[i, known]
-            X = np.column_stack([np.ones(len(pts)), A[:, free]])
+            X = np.column_stack([levels, A[:, free]])
             if len(pts) < X.shape[1]:
                 rank = -1
             else:
@@ -210,7 +214,7 @@ class SecantJacobian:
             if rank < X.shape[1]:
                 self.JB, self.exact = JB, exact
                 return np.ones(n, bool)
-            self.JB[i, free] = coef[1:]
+            self.JB[i, free] = coef[levels.shape[1]:]
         self.differenced |= ~missing
         return missing & ~self.exact.all(axis=0)
 

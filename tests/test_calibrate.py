@@ -506,6 +506,80 @@ def test_regressed_jacobian_of_an_affine_objective_is_exact_and_averages_noise()
     assert np.median(errs_fit) < 0.5 * np.median(errs_fd)
 
 
+def test_regressed_jacobian_fits_one_intercept_per_source():
+    """Points of two earlier runs at different levels (another resolution: every residual
+    shifted) and different places: one intercept per ``source`` recovers the true
+    Jacobian exactly; a single intercept is biased by the shift."""
+    prob = _problem()
+    rng = np.random.default_rng(1)
+    n, m = len(prob.space.names), len(prob.targets)
+    Jtrue, shift = rng.normal(size=(m, n)), rng.normal(size=m)
+    u_c = prob.space.u0()
+
+    def affine(u, source):
+        r = Jtrue @ (u - u_c) + (shift if source == "coarse" else 0.0)
+        return Evaluation(u=u, values_SI=u, properties=r, per_seed=r[:, None], residuals=r, simulated_tests=1,
+                          wall_s=0.0, elapsed_s=0.0, elastic=False, kind="point", source=source)
+
+    class Plain:
+        targets, space, names = prob.targets, Space(FREE, scale_density=False), tuple(t.name for t in prob.targets)
+
+    pts = [affine(u_c + 0.1 * rng.normal(size=n) + (0.3 if k % 2 else 0.0), "coarse" if k % 2 else "fine")
+           for k in range(16)]
+    jac = SecantJacobian(Plain, 0.03)
+    assert not jac.regress(pts, affine(u_c, "")).any()
+    np.testing.assert_allclose(jac.J, Jtrue, atol=1e-10)
+    one = SecantJacobian(Plain, 0.03)
+    one.regress([dataclasses.replace(e, source="") for e in pts], affine(u_c, ""))
+    assert np.abs(one.J - Jtrue).max() > 0.1
+
+
+def test_history_prior_accepts_another_resolution_but_not_other_tests(tmp_path):
+    """A warm start may come from another resolution or other seeds (they move the
+    properties' level, ``MEASURE_LEVEL``) but not from other tests or targets."""
+    from calibrate.history import History
+    measure = {"particles": 1000, "seeds": [0], "test_kw": {}, "groups": ["macro"], "tensile": "centre"}
+    rec = {"targets": [["E_GPa", 1.0, 1.0, 3.0]], "start": "MicroParams(friction=0.5)", "measure": measure}
+    History(tmp_path / "h.h5", rec).append(Evaluation(
+        u=np.zeros(1), values_SI=np.ones(1), properties=np.ones(1), per_seed=np.ones((1, 1)),
+        residuals=np.zeros(1), simulated_tests=1, wall_s=1.0, elapsed_s=1.0, elastic=False))
+    finer = {**rec, "start": "MicroParams(friction=0.7)", "measure": {**measure, "particles": 8000, "seeds": [0, 1]}}
+    old, evs = History.prior(tmp_path / "h.h5", finer)
+    assert old["measure"]["particles"] == 1000 and len(evs) == 1
+    with pytest.raises(ValueError, match=r"h.h5: a history of a different calibration \(differs in measure.tensile\)"):
+        History.prior(tmp_path / "h.h5", {**finer, "measure": {**finer["measure"], "tensile": "isrm"}})
+
+
+def test_warm_start_from_another_level_and_start_keeps_this_start_and_fits_the_slopes(tmp_path):
+    """An earlier run at another level (its properties 4 % higher, as at another
+    resolution) from another start: the new run starts at its own start, not at the
+    earlier best, measures it, and fits its first Jacobian to the earlier points (no
+    differenced column) with their own intercept; it reaches the tolerance."""
+    prob = _problem(tol=0.2)
+    coarse_start = dataclasses.replace(prob.space.start, friction=0.75)
+    coarse = api.Problem(prob.targets, Space(FREE, coarse_start))
+
+    def shifted(p, k):
+        m = synthetic(p, k)
+        return Measurement({n: 1.04 * v for n, v in m.properties.items()}, 1, False)
+
+    shifted.__name__ = "synthetic"
+    api.calibrate(coarse, "gd", measure=shifted, budget=8, out=tmp_path / "coarse")
+    seen = []
+
+    def spy(p, k):
+        seen.append(p)
+        return synthetic(p, k)
+
+    spy.__name__ = "synthetic"
+    fine = api.calibrate(prob, "gd", measure=spy, budget=60, warm_start=tmp_path / "coarse" / "history.h5")
+    evs = fine.result.evaluations
+    np.testing.assert_array_equal(evs[0].u, prob.space.u0())  # its own start, measured
+    assert seen[0].friction == pytest.approx(prob.space.start.friction) != coarse_start.friction
+    assert "jacobian" not in [e.kind for e in evs]
+    assert fine.result.stopped == "tolerance"
+
+
 def test_warm_start_continues_from_the_best_earlier_evaluation_without_differences(tmp_path):
     prob = _problem(tol=0.2)
     first = api.calibrate(prob, "gd", measure=synthetic, budget=6, out=tmp_path / "a")
