@@ -193,6 +193,12 @@ def calibrate(problem: Problem, method: str = "gd", particles: int = 2000, seeds
         # A custom measure is asked for sample indices after the calibration's.
         vm = None if custom is None else (lambda p, k: custom(p, n_samples + k))
         report["validation"] = validate(problem, params, particles, validate_seeds, test_kw, vm, tensile)
+        # The best estimate of the population mean: the calibration's seeds and the unseen ones together.
+        for t in problem.targets:
+            p, v = report["properties"][t.name], report["validation"]["properties"][t.name]
+            both = np.r_[p["per_seed"], v["values"]]
+            v["all_seeds"] = {"seeds": [int(x) for x in seeds] + v["seeds"], "mean": float(both.mean()),
+                              "error_pct": t.error_pct(float(both.mean())), "std_error_pct": std_error_pct(both)}
     params_file = None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
@@ -218,11 +224,16 @@ def params_header(report: dict, desc: dict) -> str:
              "property: target, achieved (error %, tolerance %)" + ("" if report["met"] else
                                                                    "  -- NOT all within tolerance")]
     for n, p in report["properties"].items():
+        se = "" if p.get("std_error_pct") is None else f", s.e. {p['std_error_pct']:.1f} %"
         lines.append(f"  {n}: {p['target']:g}, {p['achieved']:.4g} ({p['error_pct']:+.2f} %, "
-                     f"{p['tolerance_pct']:g} %)" + ("" if p["met"] else " outside"))
+                     f"{p['tolerance_pct']:g} %{se})" + ("" if p["met"] else " outside"))
     for n, v in (report.get("validation") or {}).get("properties", {}).items():
         lines.append(f"  unseen seeds {v['seeds']}: {n} mean {v['mean']:.4g} ({v['error_pct']:+.2f} %), "
                      f"range {v['min']:.4g}-{v['max']:.4g}")
+        a = v.get("all_seeds")
+        if a:
+            se = "" if a["std_error_pct"] is None else f", s.e. {a['std_error_pct']:.1f} %"
+            lines.append(f"  all {len(a['seeds'])} seeds: {n} mean {a['mean']:.4g} ({a['error_pct']:+.2f} %{se})")
     return "".join(f"# {x}\n" for x in lines)
 
 
@@ -270,6 +281,14 @@ def validate(problem: Problem, params: MicroParams, particles: int, seeds, test_
     return {"properties": out, "simulated_tests": int(sum(m.simulated_tests for m in per))}
 
 
+def std_error_pct(values) -> float | None:
+    """The seeds' standard error of the mean, % of the mean (None with fewer than 2 seeds)."""
+    v = np.asarray(values, float)
+    if v.size < 2 or not np.all(np.isfinite(v)) or v.mean() == 0:
+        return None
+    return float(100 * v.std(ddof=1) / np.sqrt(v.size) / abs(v.mean()))
+
+
 def make_report(problem: Problem, obj: Objective, result: Result, params: MicroParams, wall_s: float) -> dict:
     ev = result.best
     props = {}
@@ -277,7 +296,8 @@ def make_report(problem: Problem, obj: Objective, result: Result, params: MicroP
         v = float(ev.properties[i])
         props[t.name] = {"target": t.value, "achieved": v, "error_pct": t.error_pct(v), "tolerance_pct": t.tolerance_pct,
                          "met": t.met(v), "paper_PFC3D": PROPERTIES[t.name].paper,
-                         "per_seed": [float(x) for x in ev.per_seed[i]]}
+                         "per_seed": [float(x) for x in ev.per_seed[i]],
+                         "std_error_pct": std_error_pct(ev.per_seed[i])}
     unc = result.uncertainty or {}
     pars = {n: {"value_SI": float(getattr(params, n)), "at_bound": n in problem.space.at_bound(ev.u),
                 "std_error_u": unc.get(n)} for n in problem.space.names}
@@ -299,7 +319,9 @@ def format_report(report: dict) -> str:
                                             for n, v in report["parameters"].items()))
     for n, v in (report.get("validation") or {}).get("properties", {}).items():
         lines.append(f"unseen seeds {v['seeds']}: {n} mean {v['mean']:.4g} ({v['error_pct']:+.2f} %), "
-                     f"range {v['min']:.4g}-{v['max']:.4g}")
+                     f"range {v['min']:.4g}-{v['max']:.4g}"
+                     + (f"; all {len(v['all_seeds']['seeds'])} seeds {v['all_seeds']['mean']:.4g} "
+                        f"({v['all_seeds']['error_pct']:+.2f} %)" if v.get("all_seeds") else ""))
     lines.append(f"{report['method']}: {report['evaluations']} evaluations, {report['simulated_tests']} simulated "
                  f"tests, {report['wall_s']:.1f} s, stopped: {report['stopped']}"
                  + (f" -> {report['params_file']}" if report.get("params_file") else ""))

@@ -333,6 +333,14 @@ def test_validation_on_unseen_seeds_reports_the_spread():
     # synthetic's seed scatter is +-0.1 % by parity of the index: indices 1, 2, 3 -> -, +, -
     assert v["max"] / v["min"] == pytest.approx((1 + 1e-3) / (1 - 1e-3), rel=1e-12)
     assert v["mean"] == pytest.approx(np.mean(v["values"]))
+    # The calibration's seed and the unseen ones together, with their standard error.
+    both = np.r_[cal.report["properties"]["E_GPa"]["per_seed"], v["values"]]
+    a = v["all_seeds"]
+    assert a["seeds"] == [0, 5, 6, 7] and a["mean"] == pytest.approx(both.mean())
+    assert a["std_error_pct"] == pytest.approx(100 * both.std(ddof=1) / 2 / both.mean())
+    assert cal.report["properties"]["E_GPa"]["std_error_pct"] is None  # one seed: none
+    header = api.params_header(cal.report, {"particles": 300, "seeds": [0]})
+    assert f"all 4 seeds: E_GPa mean {a['mean']:.4g}" in header
     with pytest.raises(ValueError, match="also calibration seeds"):
         api.calibrate(_problem(), "gd", measure=synthetic, seeds=(0,), validate_seeds=(0,))
 
