@@ -127,7 +127,7 @@ def calibrate(problem: Problem, method: str = "gd", particles: int = 2000, seeds
               seed: int = 0, out=None, measure=None, samples=None, test_kw: dict | None = None,
               progress: bool | callable = False, resume: bool = True, validate_seeds=(), tensile: str = "centre",
               warm_start=None, joint_d_min_m: float | None = None, joint_kw: dict | None = None,
-              **method_kw) -> Calibration:
+              measurements=None, **method_kw) -> Calibration:
     """Calibrate the free parameters of ``problem`` to its targets (see module docstring).
 
     seeds: the sample seeds averaged in every evaluation; seed: the optimiser's (random
@@ -142,7 +142,9 @@ def calibrate(problem: Problem, method: str = "gd", particles: int = 2000, seeds
     them counts in the budget; docs/calibration.md "Warm start").
     joint_d_min_m: the smallest particle diameter of the joint tests' cylinders (default
     ``jaxdem.lab.samples.DEFAULT_D_MIN_M``); joint_kw: options of the joint tests (e.g.
-    ``{"strain_rate": 1.0}`` for the joint normal test).
+    ``{"strain_rate": 1.0}`` for the joint normal test). measurements: a folder of
+    stored per-sample measurements (``LabMeasure(store=)``), reused by any run at the same
+    parameters, seed and tests, validation included.
     """
     overlap = set(int(s) for s in validate_seeds) & set(int(s) for s in seeds)
     if overlap:
@@ -153,7 +155,8 @@ def calibrate(problem: Problem, method: str = "gd", particles: int = 2000, seeds
     if measure is None:
         measure = LabMeasure([t.name for t in problem.targets], particles, seeds, samples, test_kw,
                              joint_d_min_m=joint_d_min_m, tensile=tensile,
-                             **({"joint_kw": joint_kw} if joint_kw else {}))
+                             **({"joint_kw": joint_kw} if joint_kw else {}),
+                             **({"store": measurements} if measurements else {}))
         desc, n_samples = measure.describe(), len(measure.seeds)
     else:
         desc, n_samples = {"custom": getattr(measure, "__name__", type(measure).__name__),
@@ -192,7 +195,8 @@ def calibrate(problem: Problem, method: str = "gd", particles: int = 2000, seeds
             raise ValueError("validate_seeds needs the cached samples of --particles, not explicit samples")
         # A custom measure is asked for sample indices after the calibration's.
         vm = None if custom is None else (lambda p, k: custom(p, n_samples + k))
-        report["validation"] = validate(problem, params, particles, validate_seeds, test_kw, vm, tensile)
+        report["validation"] = validate(problem, params, particles, validate_seeds, test_kw, vm, tensile,
+                                        joint_d_min_m, joint_kw, measurements)
         # The best estimate of the population mean: the calibration's seeds and the unseen ones together.
         for t in problem.targets:
             p, v = report["properties"][t.name], report["validation"]["properties"][t.name]
@@ -266,12 +270,15 @@ def properties_and_derivatives(problem: Problem, params: MicroParams | None = No
 
 
 def validate(problem: Problem, params: MicroParams, particles: int, seeds, test_kw: dict | None = None,
-             measure=None, tensile: str = "centre") -> dict:
+             measure=None, tensile: str = "centre", joint_d_min_m: float | None = None,
+             joint_kw: dict | None = None, measurements=None) -> dict:
     """The calibrated ``params`` on sample seeds the calibration did not use: per target
     the mean, min and max over ``seeds`` and the mean's error (%)."""
     seeds = tuple(int(s) for s in seeds)
     if measure is None:
-        measure = LabMeasure([t.name for t in problem.targets], particles, seeds, test_kw=test_kw, tensile=tensile)
+        measure = LabMeasure([t.name for t in problem.targets], particles, seeds, test_kw=test_kw, tensile=tensile,
+                             joint_d_min_m=joint_d_min_m, **({"joint_kw": joint_kw} if joint_kw else {}),
+                             **({"store": measurements} if measurements else {}))
     per = [measure(params, k) for k in range(len(seeds))]
     out = {}
     for t in problem.targets:

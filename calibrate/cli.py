@@ -1,7 +1,7 @@
 """Command line: ``python -m calibrate run [TARGETS.toml] [--method gd|adam|nelder-mead|cmaes|bo]
 [--particles N] [--seeds S [S ...]] [--validate-seeds S ...] [--budget K] [--seed S] [--rate R]
 [--tensile centre|isrm] [--joint-dmin MM] [--joint-rate R] [--warm-start HISTORY.h5 ...] [--refresh-after K] [--max-step S]
-[--difference-step H] [--out DIR]
+[--difference-step H] [--measurements DIR] [--out DIR]
 [--json]``.
 
 Progress on stderr (one line per evaluation: properties, errors, wall time); at the end a
@@ -73,6 +73,9 @@ def parser() -> argparse.ArgumentParser:
                         "hides the slope")
     r.add_argument("--out", default="results/calibration", help="folder: history.h5 (resumed), params.toml, "
                                                                "report.json")
+    r.add_argument("--measurements", default="results/measurements", metavar="DIR",
+                   help="folder of stored per-sample measurements, reused by any run at the same parameters, seed "
+                        "and tests (default results/measurements; 'none': neither read nor write)")
     r.add_argument("--json", action="store_true", help="print one JSON object")
     return p
 
@@ -104,7 +107,8 @@ def _main(args) -> int:
                             validate_seeds=tuple(args.validate_seeds), tensile=args.tensile,
                             warm_start=args.warm_start, **gd_kw,
                             joint_d_min_m=None if args.joint_dmin is None else args.joint_dmin / 1000,
-                            joint_kw=None if args.joint_rate is None else {"strain_rate": args.joint_rate})
+                            joint_kw=None if args.joint_rate is None else {"strain_rate": args.joint_rate},
+                            measurements=None if args.measurements.lower() == "none" else args.measurements)
     except ValueError as e:
         print(f"calibrate: error: {e}", file=sys.stderr)
         return 2

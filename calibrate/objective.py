@@ -25,9 +25,11 @@ sample is chaotic: docs/differentiability.md).
 """
 from __future__ import annotations
 
+import json
 import math
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
@@ -75,14 +77,19 @@ class LabMeasure:
     ``cylinders``: explicit joint-test cylinders, {"joint_normal" or "direct_shear": one
     per seed}, instead of the cached ones (a small box in tests);
     ``joint_normal_strain_limit``: where the joint normal test's runs stop
-    (``JOINT_NORMAL_STRAIN_LIMIT``)."""
+    (``JOINT_NORMAL_STRAIN_LIMIT``); ``store``: a folder of measurements, one JSON file per
+    (measure, seed, micro-parameters, code version), written atomically: a sample already
+    measured at exactly these parameters (another run's seed, a validation, a resume) is
+    read back instead of simulated, and counts no simulated test. Explicit samples or
+    cylinders have no seed to key by and are never stored."""
 
     def __init__(self, names: Sequence[str], particles: int = 2000, seeds: Sequence[int] = (0,),
                  samples=None, test_kw: dict | None = None, joint_d_min_m: float | None = None,
                  shear_normal_MPa: Sequence[float] = (0.1, 0.2, 0.3), joint_kw: dict | None = None,
                  tensile: str = "centre", cylinders: dict | None = None,
-                 joint_normal_strain_limit: float = JOINT_NORMAL_STRAIN_LIMIT):
+                 joint_normal_strain_limit: float = JOINT_NORMAL_STRAIN_LIMIT, store=None):
         self.names = tuple(names)
+        self.store = None if store is None else Path(store)
         self.joint_normal_strain_limit = float(joint_normal_strain_limit)
         if tensile not in TENSILE:
             raise ValueError(f"unknown tensile definition {tensile!r}; choose {' or '.join(TENSILE)}")
@@ -132,7 +139,32 @@ class LabMeasure:
         from jaxdem.lab.samples import cached_cylinder
         return cached_cylinder(size_m, d_min, seed)
 
+    def stored_path(self, params: MicroParams, k: int) -> Path | None:
+        """The file of sample ``k``'s measurement at ``params`` in ``store`` (None: not stored)."""
+        if self.store is None or self._samples is not None or self._cylinders:
+            return None
+        from jaxdem.provenance import run_key
+        what = {k_: v for k_, v in self.describe().items() if k_ != "seeds"}
+        return self.store / f"{run_key({'measure': what, 'seed': self.seeds[k], 'params': params.as_settings()})}.json"
+
     def __call__(self, params: MicroParams, k: int) -> Measurement:
+        path = self.stored_path(params, k)
+        if path is not None and path.is_file():
+            try:
+                d = json.loads(path.read_text())
+                props = {n: math.nan if v is None else float(v) for n, v in d["properties"].items()}
+                return Measurement(props, 0, bool(d["elastic"]))
+            except (ValueError, KeyError, TypeError) as e:
+                raise ValueError(f"stored measurement {path}: unreadable ({e}); delete it to measure again") from None
+        m = self._measure(params, k)
+        if path is not None:
+            from jaxdem.provenance import dumps, write_text_atomic
+            write_text_atomic(path, dumps({"measure": self.describe(), "seed": self.seeds[k],
+                                           "params": params.as_settings(), "properties": m.properties,
+                                           "simulated_tests": m.simulated_tests, "elastic": m.elastic}, 1) + "\n")
+        return m
+
+    def _measure(self, params: MicroParams, k: int) -> Measurement:
         from jaxdem.lab import macro
         from jaxdem.lab.registry import run_test
         props, tests, elastic = {}, 0, False

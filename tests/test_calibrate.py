@@ -352,7 +352,7 @@ def test_cli_run_writes_params_history_and_json(tmp_path, capsys, monkeypatch):
 
     class Synthetic:
         def __init__(self, names, particles, seeds, samples=None, test_kw=None, joint_d_min_m=None,
-                     tensile="centre", joint_kw=None):
+                     tensile="centre", joint_kw=None, store=None):
             self.seeds, self.tensile, self.d_min, self.joint_kw = tuple(seeds), tensile, joint_d_min_m, joint_kw
             made.append(tensile)
 
@@ -496,6 +496,40 @@ def test_ship_calibrated_joins_rock_and_joint_and_refuses_an_unmet_calibration(t
     bad = run(rock, joint, "bad")
     assert bad.returncode == 2 and "not shipped" in bad.stderr and "Traceback" not in bad.stderr
     assert not (tmp_path / "bad.toml").exists()
+
+
+def test_stored_measurements_are_reused_by_another_run_and_its_validation(tmp_path, monkeypatch):
+    """LabMeasure(store=): each sample's measurement at given parameters is written once
+    and read back by any later run at the same parameters, seed and tests. A two-seed run
+    validated on seed 2, then a three-seed run warm-started from it: its start (the first
+    run's result) on seeds 0, 1, 2 is read back, no test simulated, the same numbers."""
+    calls = []
+
+    class Cheap(LabMeasure):  # the real keying and storage, the closed form instead of the lab tests
+        def _measure(self, p, k):
+            calls.append(self.seeds[k])
+            return synthetic(p, self.seeds[k])
+
+    monkeypatch.setattr(api, "LabMeasure", Cheap)
+    prob, store = _problem(tol=0.2), tmp_path / "measurements"
+    first = api.calibrate(prob, "gd", particles=300, seeds=(0, 1), budget=60, out=tmp_path / "a",
+                          validate_seeds=(2,), measurements=store)
+    assert first.result.stopped == "tolerance" and calls[-1] == 2
+    n_files, calls[:] = len(list(store.glob("*.json"))), []
+    assert n_files == len(first.result.evaluations) * 2 + 1
+    three = api.calibrate(prob, "gd", particles=300, seeds=(0, 1, 2), budget=60, out=tmp_path / "b",
+                          warm_start=tmp_path / "a" / "history.h5", measurements=store)
+    start = three.result.evaluations[0]
+    np.testing.assert_array_equal(start.u, first.result.best.u)
+    assert start.simulated_tests == 0  # all three samples read back
+    v = first.report["validation"]["properties"]
+    for i, t in enumerate(prob.targets):
+        assert start.per_seed[i].tolist() == first.report["properties"][t.name]["per_seed"] + v[t.name]["values"]
+    assert three.report["simulated_tests"] == len(calls)  # a test counted for each one simulated, none read back
+    bad = next(store.glob("*.json"))
+    bad.write_text("{")
+    with pytest.raises(ValueError, match=r"stored measurement .*json: unreadable .*delete it to measure again"):
+        api.calibrate(prob, "gd", particles=300, seeds=(0, 1), budget=60, measurements=store)
 
 
 # --- warm start: the first Jacobian fitted to an earlier run ----------------------------
