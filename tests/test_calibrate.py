@@ -475,26 +475,30 @@ def test_shipped_parameter_files_load_by_name(tmp_path, monkeypatch):
     assert api.load_problem(toml).space.start.Ebar_c == 1.9e9  # not in sub/: the shipped one
 
 
-def test_ship_calibrated_joins_rock_and_joint_and_refuses_an_unmet_calibration(tmp_path):
+def test_ship_calibrated_joins_rock_and_joint_and_refuses_an_unmet_calibration(tmp_path, capsys):
     """benchmarks/ship_calibrated.py: [rock] of one file, [joint] of the other, both
     headers kept; a header saying NOT all within tolerance is refused with status 2."""
+    import importlib.util
     script = Path(__file__).resolve().parents[1] / "benchmarks" / "ship_calibrated.py"
+    spec = importlib.util.spec_from_file_location("ship_calibrated", script)
+    ship = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ship)
     rock = tmp_path / "rock.toml"
     rock.write_text("# resolution: 2000 particles, sample seeds [0]\n#   E_GPa: 1.07, 1.08 (+0.9 %, 3 %)\n"
                     "[rock]\nEbar_c_GPa = 1.9\n[joint]\nfriction = 0.9\n")
     joint = tmp_path / "joint.toml"
     joint.write_text("# resolution: 2000 particles, sample seeds [0]\n#   B_per_mm: 0.59, 0.58 (-2 %, 5 %)\n"
                      "[rock]\nEbar_c_GPa = 7.0\n[joint]\nfriction = 0.3\nB_per_mm = 0.59\n")
-    run = lambda *a: subprocess.run([sys.executable, str(script), *map(str, a), "--out-dir", str(tmp_path)],
-                                    capture_output=True, text=True)
-    assert run(rock, joint, "both").returncode == 0
+    run = lambda *a: ship.main([*map(str, a), "--out-dir", str(tmp_path)])  # noqa: E731
+    assert run(rock, joint, "both") == 0
     p = load_toml(tmp_path / "both.toml")
     assert (p.Ebar_c, p.joint_friction, p.joint_B) == (1.9e9, 0.3, 590.0)
     text = (tmp_path / "both.toml").read_text()
     assert "E_GPa: 1.07" in text and "B_per_mm: 0.59" in text
     rock.write_text("# property: target, achieved (error %, tolerance %)  -- NOT all within tolerance\n[rock]\n")
-    bad = run(rock, joint, "bad")
-    assert bad.returncode == 2 and "not shipped" in bad.stderr and "Traceback" not in bad.stderr
+    capsys.readouterr()
+    assert run(rock, joint, "bad") == 2
+    assert "not shipped" in capsys.readouterr().err
     assert not (tmp_path / "bad.toml").exists()
 
 
