@@ -1,7 +1,7 @@
 """Command line: ``python -m calibrate run [TARGETS.toml] [--method gd|adam|nelder-mead|cmaes|bo]
 [--particles N] [--seeds S [S ...]] [--validate-seeds S ...] [--budget K] [--seed S] [--rate R]
 [--tensile centre|isrm] [--joint-dmin MM] [--joint-rate R] [--warm-start HISTORY.h5 ...] [--refresh-after K] [--max-step S]
-[--difference-step H] [--measurements DIR] [--out DIR]
+[--difference-step H] [--difference PARAM ...] [--measurements DIR] [--out DIR]
 [--json]``.
 
 Progress on stderr (one line per evaluation: properties, errors, wall time); at the end a
@@ -71,6 +71,9 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--difference-step", type=positive_float("--difference-step"), default=0.03, metavar="H",
                    help="gd, adam: forward-difference step in u (default 0.03); larger where one sample's noise "
                         "hides the slope")
+    r.add_argument("--difference", nargs="+", default=[], metavar="PARAM",
+                   help="gd with --warm-start: forward-difference these free parameters' columns at the start "
+                        "instead of taking their slopes from the earlier runs (one evaluation each)")
     r.add_argument("--out", default="results/calibration", help="folder: history.h5 (resumed), params.toml, "
                                                                "report.json")
     r.add_argument("--measurements", default="results/measurements", metavar="DIR",
@@ -99,7 +102,8 @@ def _main(args) -> int:
             from calibrate.optimise import _baseline_import
             _baseline_import(args.method)
         test_kw = {} if args.rate is None else {"strain_rate": args.rate}
-        gd_kw = {"refresh_after": args.refresh_after, "max_step": args.max_step} if args.method == "gd" else {}
+        gd_kw = ({"refresh_after": args.refresh_after, "max_step": args.max_step, "difference": tuple(args.difference)}
+                 if args.method == "gd" else {})
         if args.method in ("gd", "adam"):
             gd_kw["h"] = args.difference_step
         cal = api.calibrate(problem, args.method, args.particles, tuple(args.seeds), args.budget, args.seed,

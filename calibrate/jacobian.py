@@ -135,6 +135,23 @@ class SecantJacobian:
         self.exact = np.zeros((m, n), bool)  # entries given by an exact direction
         self.differenced = np.zeros(n, bool)
 
+    def columns_of(self, names) -> np.ndarray:
+        """(n,) bool: the basis columns that are the coordinate axes of the free parameters
+        ``names`` (for ``estimate(only=)``); a name that is not free, or whose axis an exact
+        direction replaces, is a ValueError naming it."""
+        space_names = list(self.obj.space.names)
+        cols = np.zeros(self.D.shape[1], bool)
+        for name in names:
+            if name not in space_names:
+                raise ValueError(f"difference: {name!r} is not a free parameter "
+                                 f"(free: {', '.join(space_names)})")
+            label = f"d/du[{name}]"
+            if label not in self.labels:
+                raise ValueError(f"difference: {name!r} has no column of its own (the exact directions "
+                                 f"{', '.join(d.name for d in self.directions)} span it)")
+            cols[self.labels.index(label)] = True
+        return cols
+
     @property
     def J(self) -> np.ndarray:
         return self.JB @ self.Dinv

@@ -77,7 +77,7 @@ def _uncertainty(obj: Objective, jac: SecantJacobian, ev: Evaluation) -> dict | 
 
 def levenberg_marquardt(obj: Objective, u0, h: float = 0.03, lam0: float = 1e-3, max_iter: int = 100,
                         refresh_after: int | None = 2, scale_floor: float = 0.1, max_step: float | None = 1.0,
-                        **_) -> Result:
+                        difference=(), **_) -> Result:
     """Levenberg-Marquardt (Marquardt's diagonal scaling) on the residuals in u, bounded by
     projection: a step that leaves the box is clipped, and the parameters held at a bound
     by the gradient are dropped from the next step. A rejected step raises lambda x 4
@@ -86,7 +86,9 @@ def levenberg_marquardt(obj: Objective, u0, h: float = 0.03, lam0: float = 1e-3,
     ``max_step``: the largest step in any coordinate of u (a trust radius; the step is
     scaled down to it; default 1: a factor e per step for a log parameter), None: unbounded. With ``obj.prior`` (a warm start) the first
     Jacobian is fitted to those evaluations (``SecantJacobian.regress``), and only the
-    columns along which none of them moved are differenced.
+    columns along which none of them moved are differenced, plus the columns of the free
+    parameters named in ``difference``: slopes the earlier runs give too noisily, or at
+    another resolution where they do not carry over, measured at this start.
 
     The scaling of a coordinate is at least ``scale_floor`` x the largest (of diag J^T J):
     Marquardt's pure scaling normalises every column, so a column that is only the runs'
@@ -98,12 +100,13 @@ def levenberg_marquardt(obj: Objective, u0, h: float = 0.03, lam0: float = 1e-3,
     f = _checked(obj)
     t0 = time.perf_counter()
     jac = SecantJacobian(obj, h)
+    named = jac.columns_of(difference)
     stopped, best = "iterations", None
     try:
         ev = f(obj.space.clip(u0))
         best = ev
         if obj.prior:  # a warm start: fitted, and differenced only where the earlier run did not move
-            jac.estimate(ev, only=jac.regress(obj.prior, ev))
+            jac.estimate(ev, only=jac.regress(obj.prior, ev) | named)
         else:
             jac.estimate(ev)
         lam, rejected = lam0, 0

@@ -649,6 +649,36 @@ def test_warm_start_from_another_level_and_start_keeps_this_start_and_fits_the_s
     assert fine.result.stopped == "tolerance"
 
 
+def test_difference_named_columns_measures_them_at_the_start_despite_a_warm_start(tmp_path):
+    """An earlier run at another level whose UCS rises twice as steeply with the friction:
+    with ``difference=("friction",)`` the new run measures that column once at its start
+    (a step h along friction alone) instead of taking the earlier slope, and still meets
+    the tolerance; names that are not a column of their own are refused."""
+    prob = _problem(tol=0.2)
+
+    def steeper(p, k):
+        m = synthetic(p, k)
+        return Measurement({**m.properties, "UCS_MPa": m.properties["UCS_MPa"] * (1 + 0.5 * p.friction)}, 1, False)
+
+    steeper.__name__ = "synthetic"
+    coarse = api.Problem(prob.targets, Space(FREE, dataclasses.replace(prob.space.start, friction=0.75)))
+    api.calibrate(coarse, "gd", measure=steeper, budget=8, out=tmp_path / "coarse")
+    warm = tmp_path / "coarse" / "history.h5"
+    plain = api.calibrate(prob, "gd", measure=synthetic, budget=60, warm_start=warm)
+    assert "jacobian" not in [e.kind for e in plain.result.evaluations]
+    cal = api.calibrate(prob, "gd", measure=synthetic, budget=60, warm_start=warm, difference=("friction",), h=0.05)
+    evs = cal.result.evaluations
+    assert [e.kind for e in evs[:2]] == ["point", "jacobian"] and [e.kind for e in evs].count("jacobian") == 1
+    du = evs[1].u - evs[0].u
+    j = list(prob.space.names).index("friction")
+    assert du[j] == pytest.approx(0.05) and np.count_nonzero(du) == 1
+    assert cal.result.stopped == "tolerance"
+    with pytest.raises(ValueError, match="difference: 'mu' is not a free parameter"):
+        api.calibrate(prob, "gd", measure=synthetic, warm_start=warm, difference=("mu",))
+    with pytest.raises(ValueError, match="difference: 'Ebar_c' has no column of its own"):
+        api.calibrate(prob, "gd", measure=synthetic, warm_start=warm, difference=("Ebar_c",))
+
+
 def test_warm_start_continues_from_the_best_earlier_evaluation_without_differences(tmp_path):
     prob = _problem(tol=0.2)
     first = api.calibrate(prob, "gd", measure=synthetic, budget=6, out=tmp_path / "a")
