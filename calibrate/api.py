@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from calibrate.history import History
+from calibrate.jacobian import difference_columns
 from calibrate.objective import LabMeasure, Objective
 from calibrate.optimise import METHODS, RUNNERS, Result
 from calibrate.space import Space, parse_space
@@ -151,6 +152,8 @@ def calibrate(problem: Problem, method: str = "gd", particles: int = 2000, seeds
         raise ValueError(f"validation seeds {sorted(overlap)} are also calibration seeds; use unseen seeds")
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    if method_kw.get("difference"):  # checked before any sample is made
+        difference_columns(problem.space, [t.name for t in problem.targets], method_kw["difference"])
     custom = measure
     if measure is None:
         measure = LabMeasure([t.name for t in problem.targets], particles, seeds, samples, test_kw,

@@ -118,6 +118,23 @@ def basis(space, directions: list[Direction]) -> tuple[np.ndarray, list[str]]:
     return np.column_stack(cols), labels
 
 
+def difference_columns(space, target_names, names) -> np.ndarray:
+    """(n,) bool: the basis columns that are the coordinate axes of the free parameters
+    ``names`` (for ``SecantJacobian.estimate(only=)``); a name that is not free, or whose
+    axis an exact direction replaces, is a ValueError naming it."""
+    directions = exact_directions(space, target_names)
+    _, labels = basis(space, directions)
+    cols = np.zeros(len(labels), bool)
+    for name in names:
+        if name not in space.names:
+            raise ValueError(f"difference: {name!r} is not a free parameter (free: {', '.join(space.names)})")
+        if f"d/du[{name}]" not in labels:
+            raise ValueError(f"difference: {name!r} has no column of its own (the exact directions "
+                             f"{', '.join(d.name for d in directions)} span it)")
+        cols[labels.index(f"d/du[{name}]")] = True
+    return cols
+
+
 class SecantJacobian:
     """The residual Jacobian dr/du of an ``Objective``: exact columns plus differences and
     Broyden updates (module docstring). ``J`` is (m, n) in u."""
@@ -136,21 +153,8 @@ class SecantJacobian:
         self.differenced = np.zeros(n, bool)
 
     def columns_of(self, names) -> np.ndarray:
-        """(n,) bool: the basis columns that are the coordinate axes of the free parameters
-        ``names`` (for ``estimate(only=)``); a name that is not free, or whose axis an exact
-        direction replaces, is a ValueError naming it."""
-        space_names = list(self.obj.space.names)
-        cols = np.zeros(self.D.shape[1], bool)
-        for name in names:
-            if name not in space_names:
-                raise ValueError(f"difference: {name!r} is not a free parameter "
-                                 f"(free: {', '.join(space_names)})")
-            label = f"d/du[{name}]"
-            if label not in self.labels:
-                raise ValueError(f"difference: {name!r} has no column of its own (the exact directions "
-                                 f"{', '.join(d.name for d in self.directions)} span it)")
-            cols[self.labels.index(label)] = True
-        return cols
+        """``difference_columns`` of this Jacobian's space and targets."""
+        return difference_columns(self.obj.space, self.obj.names, names)
 
     @property
     def J(self) -> np.ndarray:

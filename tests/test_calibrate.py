@@ -295,6 +295,7 @@ def test_bad_calibration_files_name_file_and_key(text, needle, tmp_path):
     (["run", "--method", "lbfgs"], "invalid choice: 'lbfgs'"),
     (["run", "--seed", "-1"], "--seed must be an integer >= 0"),
     (["run", "BAD"], "unknown property"),
+    (["run", "--difference", "mu"], "difference: 'mu' is not a free parameter"),
 ])
 def test_cli_bad_input_exits_2_with_one_line(args, needle, tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
