@@ -75,6 +75,31 @@ def _uncertainty(obj: Objective, jac: SecantJacobian, ev: Evaluation) -> dict | 
     return dict(zip(obj.space.names, np.sqrt(np.clip(np.diag(cov), 0, None)).tolist()))
 
 
+def lm_step(J, r, lam, u, lo, hi, scale_floor: float = 0.1) -> np.ndarray:
+    """One Levenberg-Marquardt step in u (``levenberg_marquardt``), bounded by an active
+    set: a coordinate at a bound that the step would push outwards is held there and the
+    step solved again without it, until none is (a coordinate inside the box may still be
+    clipped at its bound). Clipping an unconstrained step instead keeps the other
+    coordinates where they were solved to compensate for the move the bound forbids
+    (measured: a step at 4,000 particles that raised the contact friction to offset a
+    negative move of the bond friction angle at 0 deg, which the clip then cancelled;
+    docs/calibration.md). Zeros: no coordinate is free to move."""
+    g = J.T @ r
+    A = J.T @ J
+    A = A + lam * np.diag(np.maximum(np.diag(A), max(scale_floor * np.diag(A).max(), 1e-12)))
+    at_lo, at_hi = u <= lo + 1e-12, u >= hi - 1e-12
+    keep = ~((at_lo & (g > 0)) | (at_hi & (g < 0)))  # the descent direction pushes these outwards
+    step = np.zeros_like(u, dtype=float)
+    while keep.any():
+        step[:] = 0.0
+        step[keep] = -np.linalg.solve(A[np.ix_(keep, keep)], g[keep])
+        out = keep & ((at_lo & (step < 0)) | (at_hi & (step > 0)))
+        if not out.any():
+            return step
+        keep &= ~out
+    return np.zeros_like(u, dtype=float)
+
+
 def levenberg_marquardt(obj: Objective, u0, h: float = 0.03, lam0: float = 1e-3, max_iter: int = 100,
                         refresh_after: int | None = 2, scale_floor: float = 0.1, max_step: float | None = 1.0,
                         difference=(), **_) -> Result:
@@ -112,18 +137,10 @@ def levenberg_marquardt(obj: Objective, u0, h: float = 0.03, lam0: float = 1e-3,
         lam, rejected = lam0, 0
         lo, hi = obj.space.u_bounds
         for _ in range(max_iter):
-            J, r = jac.J, ev.residuals
-            g = J.T @ r
-            # Drop the coordinates at a bound that the descent direction pushes outwards.
-            held = ((ev.u <= lo + 1e-12) & (g > 0)) | ((ev.u >= hi - 1e-12) & (g < 0))
-            A = J.T @ J
-            A = A + lam * np.diag(np.maximum(np.diag(A), max(scale_floor * np.diag(A).max(), 1e-12)))
-            step = np.zeros_like(ev.u)
-            keep = ~held
-            if not keep.any():
+            step = lm_step(jac.J, ev.residuals, lam, ev.u, lo, hi, scale_floor)
+            if not step.any():
                 stopped = "stalled"
                 break
-            step[keep] = -np.linalg.solve(A[np.ix_(keep, keep)], g[keep])
             if max_step and np.abs(step).max() > max_step:
                 step *= max_step / np.abs(step).max()
             new = f(ev.u + step)

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 import jaxdem  # noqa: F401  (float64)
-from calibrate import api
+from calibrate import api, optimise
 from calibrate.cli import main as cli_main
 from calibrate.history import Evaluation, History
 from calibrate.jacobian import SecantJacobian, exact_directions
@@ -706,6 +706,28 @@ def test_warm_start_continues_from_the_best_earlier_evaluation_without_differenc
         api.calibrate(_problem(tol=1.0), "gd", measure=synthetic, warm_start=tmp_path / "a" / "history.h5")
     with pytest.raises(ValueError, match="warm start .*missing.h5: no such history file"):
         api.calibrate(prob, "gd", measure=synthetic, warm_start=tmp_path / "missing.h5")
+
+
+def test_lm_step_holds_a_coordinate_at_its_bound_and_solves_the_rest_again():
+    """Two correlated columns, the second coordinate at its lower bound and the
+    unconstrained step pushing it below: the step holds it at the bound and is the
+    one-coordinate solution for the first (here the exact Gauss-Newton minimiser along it,
+    lambda 0); clipping the unconstrained step instead leaves the first coordinate
+    where it was solved to compensate for the forbidden move, and a higher cost."""
+    J = np.array([[1.0, 0.9], [0.2, 1.0], [0.5, -0.3]])
+    r = np.array([-4.7, -0.4, -2.5])
+    u, lo, hi = np.array([0.3, 0.0]), np.array([-10.0, 0.0]), np.array([10.0, 1.0])
+    free = -np.linalg.solve(J.T @ J, J.T @ r)
+    assert free[1] < 0 and (J.T @ r)[1] < 0  # the step leaves the box, though the gradient alone does not
+    step = optimise.lm_step(J, r, 0.0, u, lo, hi)
+    assert step[1] == 0.0
+    assert step[0] == pytest.approx(-(J[:, 0] @ r) / (J[:, 0] @ J[:, 0]), rel=1e-12)
+    cost = lambda s: float(np.sum((r + J @ s) ** 2))  # noqa: E731
+    clipped = np.array([free[0], 0.0])
+    assert cost(step) < cost(clipped) - 0.1
+    # Inside the box nothing is held: the full solution; every coordinate pushed out: no step.
+    np.testing.assert_allclose(optimise.lm_step(J, r, 0.0, np.array([0.3, 0.5]), lo, hi), free, rtol=1e-12)
+    assert not optimise.lm_step(J, np.ones(3), 0.0, np.array([-10.0, 0.0]), lo, hi).any()
 
 
 def test_trust_radius_bounds_every_step_and_refresh_zero_never_redifferences():
