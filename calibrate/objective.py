@@ -152,7 +152,7 @@ class LabMeasure:
         if path is not None and path.is_file():
             try:
                 d = json.loads(path.read_text())
-                props = {n: math.nan if v is None else float(v) for n, v in d["properties"].items()}
+                props = {n: _stored_value(v) for n, v in d["properties"].items()}
                 return Measurement(props, 0, bool(d["elastic"]))
             except (ValueError, KeyError, TypeError) as e:
                 raise ValueError(f"stored measurement {path}: unreadable ({e}); delete it to measure again") from None
@@ -208,6 +208,16 @@ class LabMeasure:
                                                                           for r in runs]))
                 tests += len(runs)
         return Measurement(props, tests, bool(elastic))
+
+
+def _stored_value(v):
+    """A property read back from the store as it was measured: numbers as floats (None,
+    JSON's NaN, as NaN), lists (the triaxial points) element by element, text as text."""
+    if isinstance(v, list):
+        return [_stored_value(x) for x in v]
+    if isinstance(v, str):
+        return v
+    return math.nan if v is None else float(v)
 
 
 @dataclass

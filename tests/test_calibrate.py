@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import subprocess
 import sys
@@ -513,7 +514,11 @@ def test_stored_measurements_are_reused_by_another_run_and_its_validation(tmp_pa
     class Cheap(LabMeasure):  # the real keying and storage, the closed form instead of the lab tests
         def _measure(self, p, k):
             calls.append(self.seeds[k])
-            return synthetic(p, self.seeds[k])
+            m = synthetic(p, self.seeds[k])
+            # what the macro group adds beside the scalars: the triaxial points and text
+            m.properties.update({"triaxial_peak_MPa": [m.properties["UCS_MPa"], 7.5], "confinements": "lab",
+                                 "cohesion_MPa": math.nan})
+            return m
 
     monkeypatch.setattr(api, "LabMeasure", Cheap)
     prob, store = _problem(tol=0.2), tmp_path / "measurements"
@@ -535,6 +540,12 @@ def test_stored_measurements_are_reused_by_another_run_and_its_validation(tmp_pa
     bad.write_text("{")
     with pytest.raises(ValueError, match=r"stored measurement .*json: unreadable .*delete it to measure again"):
         api.calibrate(prob, "gd", particles=300, seeds=(0, 1), budget=60, measurements=store)
+    names = [t.name for t in prob.targets]
+    fresh, back = Cheap(names, 300, (0,))._measure(TRUE, 0), Cheap(names, 300, (0,), store=store)
+    back(TRUE, 0)  # measured and stored
+    read = back(TRUE, 0).properties  # read back: lists and text as measured, NaN as NaN
+    assert read["triaxial_peak_MPa"] == fresh.properties["triaxial_peak_MPa"] and read["confinements"] == "lab"
+    assert math.isnan(read["cohesion_MPa"]) and read["UCS_MPa"] == fresh.properties["UCS_MPa"]
 
 
 # --- warm start: the first Jacobian fitted to an earlier run ----------------------------
