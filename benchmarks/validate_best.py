@@ -1,10 +1,12 @@
 """Check the best evaluation of a calibration history on unseen sample seeds (what
 ``python -m calibrate run --validate-seeds`` does at the end of a run), for a run that was
 stopped before its end. Each sample's measurement is stored in --measurements as it
-finishes, so an interrupted check resumes where it stopped.
+finishes, so an interrupted check resumes where it stopped. --params writes that
+evaluation as a parameter file with the header ``python -m calibrate run`` writes (its
+properties on the calibration's seeds, the unseen seeds, all seeds together).
 
     python benchmarks/validate_best.py HISTORY.h5 TARGETS.toml --particles N --seeds 2 3 4 \
-        [--measurements benchmarks/results/measurements] [--out validation.json]
+        [--measurements benchmarks/results/measurements] [--out validation.json] [--params params.toml]
 """
 from __future__ import annotations
 
@@ -16,6 +18,7 @@ import h5py
 import numpy as np
 
 from calibrate import api
+from jaxdem.params import dump_toml
 from jaxdem.provenance import dumps, write_text_atomic
 
 
@@ -27,11 +30,16 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, nargs="+", required=True)
     ap.add_argument("--measurements", default="benchmarks/results/measurements")
     ap.add_argument("--out")
+    ap.add_argument("--params", help="write the evaluation's micro-parameters here, with the calibration header")
     a = ap.parse_args(argv)
     try:
         with h5py.File(a.history, "r") as f:
             rec = json.loads(f.attrs["problem"])
         prob = api.load_problem(a.targets)
+        if prob.space.describe() != rec["space"] or prob.space.start.settings_repr() != rec["start"]:
+            print(f"validate_best: error: {a.targets}: its free parameters, bounds or start are not those of "
+                  f"the run in {a.history}", file=sys.stderr)
+            return 2
         evs = api.warm_start_evaluations(a.history, rec, prob.space)
     except (OSError, KeyError, ValueError) as e:
         print(f"validate_best: error: {a.history}: {e}", file=sys.stderr)
@@ -46,6 +54,17 @@ def main(argv=None) -> int:
     text = dumps(v, indent=1) + "\n"
     if a.out:
         write_text_atomic(a.out, text)
+    if a.params:
+        props = api.evaluation_properties(prob, best)
+        last = evs[-1]
+        report = {"method": rec["method"], "evaluations": len(evs), "simulated_tests": last.simulated_tests,
+                  "wall_s": last.elapsed_s, "met": all(p["met"] for p in props.values()), "properties": props,
+                  "stopped": f"by hand after evaluation {len(evs)}; this file is its best, evaluation {k}",
+                  "validation": v}
+        api.add_all_seeds(prob, report, rec["measure"]["seeds"])
+        write_text_atomic(a.params, f"# {a.history}\n" + api.params_header(report, rec["measure"])
+                          + dump_toml(prob.space.params(best.u)))
+        print(f"validate_best: {a.params}", file=sys.stderr)
     print(text)
     return 0
 

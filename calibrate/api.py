@@ -200,12 +200,7 @@ def calibrate(problem: Problem, method: str = "gd", particles: int = 2000, seeds
         vm = None if custom is None else (lambda p, k: custom(p, n_samples + k))
         report["validation"] = validate(problem, params, particles, validate_seeds, test_kw, vm, tensile,
                                         joint_d_min_m, joint_kw, measurements)
-        # The best estimate of the population mean: the calibration's seeds and the unseen ones together.
-        for t in problem.targets:
-            p, v = report["properties"][t.name], report["validation"]["properties"][t.name]
-            both = np.r_[p["per_seed"], v["values"]]
-            v["all_seeds"] = {"seeds": [int(x) for x in seeds] + v["seeds"], "mean": float(both.mean()),
-                              "error_pct": t.error_pct(float(both.mean())), "std_error_pct": std_error_pct(both)}
+        add_all_seeds(problem, report, seeds)
     params_file = None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
@@ -299,8 +294,19 @@ def std_error_pct(values) -> float | None:
     return float(100 * v.std(ddof=1) / np.sqrt(v.size) / abs(v.mean()))
 
 
-def make_report(problem: Problem, obj: Objective, result: Result, params: MicroParams, wall_s: float) -> dict:
-    ev = result.best
+def add_all_seeds(problem: Problem, report: dict, seeds) -> None:
+    """Per target, the best estimate of the population mean: the calibration's seeds and the
+    validation's unseen ones together (``report["validation"]...["all_seeds"]``)."""
+    for t in problem.targets:
+        p, v = report["properties"][t.name], report["validation"]["properties"][t.name]
+        both = np.r_[p["per_seed"], v["values"]]
+        v["all_seeds"] = {"seeds": [int(x) for x in seeds] + v["seeds"], "mean": float(both.mean()),
+                          "error_pct": t.error_pct(float(both.mean())), "std_error_pct": std_error_pct(both)}
+
+
+def evaluation_properties(problem: Problem, ev) -> dict:
+    """Per target at evaluation ``ev``: target, achieved (the seed mean), error, tolerance,
+    met, the paper's PFC3D value, the per-seed values and their standard error."""
     props = {}
     for i, t in enumerate(problem.targets):
         v = float(ev.properties[i])
@@ -308,6 +314,12 @@ def make_report(problem: Problem, obj: Objective, result: Result, params: MicroP
                          "met": t.met(v), "paper_PFC3D": PROPERTIES[t.name].paper,
                          "per_seed": [float(x) for x in ev.per_seed[i]],
                          "std_error_pct": std_error_pct(ev.per_seed[i])}
+    return props
+
+
+def make_report(problem: Problem, obj: Objective, result: Result, params: MicroParams, wall_s: float) -> dict:
+    ev = result.best
+    props = evaluation_properties(problem, ev)
     unc = result.uncertainty or {}
     pars = {n: {"value_SI": float(getattr(params, n)), "at_bound": n in problem.space.at_bound(ev.u),
                 "std_error_u": unc.get(n)} for n in problem.space.names}

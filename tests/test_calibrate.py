@@ -479,7 +479,8 @@ def test_shipped_parameter_files_load_by_name(tmp_path, monkeypatch):
 
 def test_ship_calibrated_joins_rock_and_joint_and_refuses_an_unmet_calibration(tmp_path, capsys):
     """benchmarks/ship_calibrated.py: [rock] of one file, [joint] of the other, both
-    headers kept; a header saying NOT all within tolerance is refused with status 2."""
+    headers kept; a header saying NOT all within tolerance is refused with status 2, unless
+    --accept-unmet gives a reason, which heads the shipped file."""
     import importlib.util
     script = Path(__file__).resolve().parents[1] / "benchmarks" / "ship_calibrated.py"
     spec = importlib.util.spec_from_file_location("ship_calibrated", script)
@@ -502,6 +503,11 @@ def test_ship_calibrated_joins_rock_and_joint_and_refuses_an_unmet_calibration(t
     assert run(rock, joint, "bad") == 2
     assert "not shipped" in capsys.readouterr().err
     assert not (tmp_path / "bad.toml").exists()
+    assert run(rock, joint, "bad", "--accept-unmet", " ") == 2  # a reason must be given
+    assert run(rock, joint, "accepted", "--accept-unmet", "c +3.4 %:\n within its s.e.") == 0
+    head = (tmp_path / "accepted.toml").read_text().splitlines()
+    assert head[0] == "# shipped with tolerances unmet: c +3.4 %: within its s.e." and "NOT all within" in head[2]
+    assert load_toml(tmp_path / "accepted.toml").joint_B == 590.0
 
 
 def test_stored_measurements_are_reused_by_another_run_and_its_validation(tmp_path, monkeypatch):
@@ -546,6 +552,49 @@ def test_stored_measurements_are_reused_by_another_run_and_its_validation(tmp_pa
     read = back(TRUE, 0).properties  # read back: lists and text as measured, NaN as NaN
     assert read["triaxial_peak_MPa"] == fresh.properties["triaxial_peak_MPa"] and read["confinements"] == "lab"
     assert math.isnan(read["cohesion_MPa"]) and read["UCS_MPa"] == fresh.properties["UCS_MPa"]
+
+
+
+def test_validate_best_writes_the_best_evaluation_with_its_unseen_seeds(tmp_path, monkeypatch, capsys):
+    """benchmarks/validate_best.py on a run that did not meet its tolerances: the best
+    evaluation's parameters, and a header saying so, with its properties on the unseen
+    seed and on all seeds; the unseen sample is stored, so a second check simulates
+    nothing. A targets file of another problem is one line, exit 2."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import validate_best
+
+    calls = []
+
+    class Cheap(LabMeasure):
+        def _measure(self, p, k):
+            calls.append(self.seeds[k])
+            return synthetic(p, self.seeds[k], scatter=0.02)
+
+    monkeypatch.setattr(api, "LabMeasure", Cheap)
+    tp = synthetic(TRUE, 0).properties
+    toml = tmp_path / "t.toml"
+    toml.write_text("[targets]\n" + "".join(f"{n} = {{ value = {tp[n]!r}, tolerance_pct = 0.01 }}\n"
+                                            for n in ("E_GPa", "nu", "UCS_MPa", "tensile_MPa"))
+                    + f"[parameters]\nfree = {list(FREE)!r}\n".replace("'", '"'))
+    prob, store = api.load_problem(toml), tmp_path / "m"
+    cal = api.calibrate(prob, "gd", particles=300, seeds=(0, 1), budget=4, out=tmp_path / "a", measurements=store)
+    assert not cal.result.met
+    hist, out = str(tmp_path / "a" / "history.h5"), tmp_path / "best.toml"
+    args = [hist, str(toml), "--particles", "300", "--seeds", "2", "--measurements", str(store), "--params", str(out)]
+    calls[:] = []
+    assert validate_best.main(args) == 0 and calls == [2]
+    assert load_toml(out) == cal.params  # the best evaluation, as the run's own params.toml has it
+    head = out.read_text()
+    assert "NOT all within tolerance" in head and "unseen seeds [2]: E_GPa" in head and "all 3 seeds: UCS_MPa" in head
+    calls[:] = []
+    assert validate_best.main(args) == 0 and calls == []  # read back from the store
+    other = tmp_path / "o.toml"
+    other.write_text(toml.read_text().replace(f"free = {list(FREE)!r}".replace("'", '"'),
+                                              f"free = {list(FREE[:3])!r}".replace("'", '"')))
+    capsys.readouterr()
+    assert validate_best.main([hist, str(other), "--particles", "300", "--seeds", "2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "o.toml" in err[0] and "not those of the run" in err[0]
 
 
 # --- warm start: the first Jacobian fitted to an earlier run ----------------------------
