@@ -159,6 +159,15 @@ def _problem(tol=0.5, free=FREE, bounds=None, params=TRUE):
     return api.Problem(tuple(target(n, tp[n], tolerance_pct=tol) for n in names), Space(free, bounds=bounds or {}))
 
 
+def _targets_file(path: Path, tol: float, free=FREE) -> Path:
+    """A targets file of TRUE's closed-form E, nu, UCS and tensile strength at ``tol`` %."""
+    tp = synthetic(TRUE, 0).properties
+    path.write_text("[targets]\n" + "".join(f"{n} = {{ value = {tp[n]!r}, tolerance_pct = {tol} }}\n"
+                                            for n in ("E_GPa", "nu", "UCS_MPa", "tensile_MPa"))
+                    + f"[parameters]\nfree = {list(free)!r}\n".replace("'", '"'))
+    return path
+
+
 def test_similarity_direction_is_exact_on_a_homogeneous_objective():
     prob = _problem(free=FREE + ("bond_strength_std",))
     dirs = exact_directions(prob.space, [t.name for t in prob.targets])
@@ -366,11 +375,7 @@ def test_cli_run_writes_params_history_and_json(tmp_path, capsys, monkeypatch):
             return synthetic(p, k)
 
     monkeypatch.setattr(api, "LabMeasure", Synthetic)
-    tp = synthetic(TRUE, 0).properties
-    toml = tmp_path / "t.toml"
-    toml.write_text("[targets]\n" + "".join(f"{n} = {{ value = {tp[n]!r}, tolerance_pct = 0.5 }}\n"
-                                            for n in ("E_GPa", "nu", "UCS_MPa", "tensile_MPa"))
-                    + f"[parameters]\nfree = {list(FREE)!r}\n".replace("'", '"'))
+    toml = _targets_file(tmp_path / "t.toml", 0.5)
     out = tmp_path / "out"
     args = ["run", str(toml), "--budget", "60", "--out", str(out), "--json"]
     assert cli_main(args) == 0
@@ -571,11 +576,7 @@ def test_validate_best_writes_the_best_evaluation_with_its_unseen_seeds(tmp_path
             return synthetic(p, self.seeds[k], scatter=0.02)
 
     monkeypatch.setattr(api, "LabMeasure", Cheap)
-    tp = synthetic(TRUE, 0).properties
-    toml = tmp_path / "t.toml"
-    toml.write_text("[targets]\n" + "".join(f"{n} = {{ value = {tp[n]!r}, tolerance_pct = 0.01 }}\n"
-                                            for n in ("E_GPa", "nu", "UCS_MPa", "tensile_MPa"))
-                    + f"[parameters]\nfree = {list(FREE)!r}\n".replace("'", '"'))
+    toml = _targets_file(tmp_path / "t.toml", 0.01)
     prob, store = api.load_problem(toml), tmp_path / "m"
     cal = api.calibrate(prob, "gd", particles=300, seeds=(0, 1), budget=4, out=tmp_path / "a", measurements=store)
     assert not cal.result.met
@@ -588,9 +589,7 @@ def test_validate_best_writes_the_best_evaluation_with_its_unseen_seeds(tmp_path
     assert "NOT all within tolerance" in head and "unseen seeds [2]: E_GPa" in head and "all 3 seeds: UCS_MPa" in head
     calls[:] = []
     assert validate_best.main(args) == 0 and calls == []  # read back from the store
-    other = tmp_path / "o.toml"
-    other.write_text(toml.read_text().replace(f"free = {list(FREE)!r}".replace("'", '"'),
-                                              f"free = {list(FREE[:3])!r}".replace("'", '"')))
+    other = _targets_file(tmp_path / "o.toml", 0.01, FREE[:3])
     capsys.readouterr()
     assert validate_best.main([hist, str(other), "--particles", "300", "--seeds", "2"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
