@@ -4,6 +4,7 @@ macro properties, and the methods against each other on one budget.
     python benchmarks/calibration.py --sections derivatives --particles 2000 --seeds 0 1 2
     python benchmarks/calibration.py --sections methods --particles 2000 --budget 100 --starts 3
     python benchmarks/calibration.py --quick           # 300-particle test cube, elastic E and nu only
+    python benchmarks/calibration.py --twin --sections methods --budget 30 --starts 3   # with bond breakage
 
 * ``derivatives``: at the start point, for every free parameter (coordinate axis of u)
   and every exact direction, the slope of each targeted property over central changes of
@@ -48,6 +49,28 @@ def quick_problem():
     start = MicroParams(bond_strength_mean=1e9, bond_strength_std=0.0)
     prob = api.Problem((target("E_GPa", 0.85), target("nu", 0.25)), Space(("Ebar_c", "k_ratio_bar"), start))
     kw = dict(dt=4e-6, strain_rate=1.0, strain_limit=0.002, record_every=20)
+    return prob, dict(samples=[cube], test_kw=kw, seeds=(0,))
+
+
+def twin_problem(tolerance_pct=1.0):
+    """The twin with bond breakage on the 300-particle test cube: UCS, E and nu made by the
+    model at known micro-parameters (E_c = Ebar_c = 1.6 GPa, k_r = kbar_r = 3.0, bond
+    strength 5.5 +- 1.375 MPa, the paper's spread ratio; density follows the moduli),
+    calibrated from the paper's values (about 20 % off in every property); free: Ebar_c,
+    kbar_r, strength mean and spread (four parameters for three properties: not unique,
+    the properties are what is compared). Uniaxial to 0.9 x peak, dt = 4e-6 s, 1 /s."""
+    import dataclasses
+    from jaxdem.io import load_sample
+    cube = load_sample(Path(__file__).resolve().parents[1] / "tests" / "data" / "cube_N300_seed0.h5")
+    kw = dict(dt=4e-6, strain_rate=1.0, drop_to=0.9, record_every=20)
+    start = MicroParams()
+    true = dataclasses.replace(start, E_c=1.6e9, Ebar_c=1.6e9, k_ratio=3.0, k_ratio_bar=3.0,
+                               density=start.density * 1.6 / 1.25, bond_strength_mean=5.5e6,
+                               bond_strength_std=1.1e6 * 5.5 / 4.4)
+    names = ("UCS_MPa", "E_GPa", "nu")
+    tp = LabMeasure(names, samples=[cube], test_kw=kw)(true, 0).properties
+    prob = api.Problem(tuple(target(n, tp[n], tolerance_pct=tolerance_pct) for n in names),
+                       Space(("Ebar_c", "k_ratio_bar", "bond_strength_mean", "bond_strength_std"), start))
     return prob, dict(samples=[cube], test_kw=kw, seeds=(0,))
 
 
@@ -163,14 +186,19 @@ def main(argv=None):
     p.add_argument("--starts", type=int, default=3)
     p.add_argument("--methods", default="gd,nelder-mead,cmaes,bo")
     p.add_argument("--quick", action="store_true", help="300-particle test cube, elastic E and nu (minutes)")
+    p.add_argument("--twin", action="store_true", help="300-particle test cube, UCS, E, nu with bond breakage")
     p.add_argument("--json", default=None, help="write the results here")
     args = p.parse_args(argv)
     if args.quick:
         prob, mkw = quick_problem()
+    elif args.twin:
+        prob, mkw = twin_problem()
     else:
         prob = api.load_problem(args.targets)
         mkw = dict(particles=args.particles, seeds=tuple(args.seeds))
-    res = {"particles": args.particles if not args.quick else 300, "seeds": list(mkw["seeds"])}
+    small = args.quick or args.twin
+    res = {"particles": 300 if small else args.particles, "seeds": list(mkw["seeds"])}
+    suffix = "_twin" if args.twin else ""
     t0 = time.perf_counter()
     if "derivatives" in args.sections:
         res["derivatives"] = derivatives(prob, mkw)
@@ -180,7 +208,7 @@ def main(argv=None):
         chart_derivatives(res["derivatives"], FIG / "calibration_derivatives.png")
     if "methods" in args.sections:
         res["methods"] = methods(prob, mkw, args.budget, args.starts, args.methods.split(","))
-        chart_methods(res["methods"], FIG / "calibration_methods.png",
+        chart_methods(res["methods"], FIG / f"calibration_methods{suffix}.png",
                       f"{res['particles']} particles, seeds {res['seeds']}, budget {args.budget} tests, "
                       f"{args.starts} starts, targets {', '.join(t.name for t in prob.targets)}")
     res["wall_s"] = time.perf_counter() - t0
