@@ -212,6 +212,34 @@ def test_resume_after_sigkill_loses_and_duplicates_nothing(tiny, client, cube_ca
     assert not list((out / manifest.RESULTS).glob(".*.tmp"))
 
 
+def test_table_so_far_of_a_campaign_still_running(tiny, tmp_path, capsys):
+    """--table-so-far runs nothing: on a finished campaign it writes the campaign's own table;
+    with the jointed block's biaxial result gone (the gate not ended yet) that block's rows
+    are left out, even those whose results exist (their stresses wait on the gate), and
+    counted pending; the intact rows stay as they were. No campaign there: one line, exit 2."""
+    from jaxdem.campaign.runner import results_so_far
+
+    plan, d, r = tiny
+    full = r.table.read_text()
+    assert table.write(tmp_path / "all.csv", table.build(results_so_far(plan, MicroParams(), r.table.parent),
+                                                         plan)).read_text() == full
+    out = tmp_path / "running"
+    shutil.copytree(r.table.parent / manifest.RESULTS, out / manifest.RESULTS)
+    rows = _rows(r.table)
+    gate = next(w for w in rows if w["system"] == SYSTEM and w["test"] == "biaxial")
+    (out / gate["result_file"]).unlink()
+    args = ["campaign", str(d / "tiny.toml"), "--out", str(out), "--table-so-far", "--json"]
+    assert jaxdem_main(args) == 0
+    res = json.loads(capsys.readouterr().out)
+    intact = [w for w in rows if w["system"] == INTACT]
+    assert res["counts"] == {"done": len(intact), "failed": 0, "blocked": 0, "capped": 0, "pending": 2}
+    assert _rows(Path(res["table"])) == intact and Path(res["table"]).name == table.TABLE_SO_FAR
+    assert len(list((out / manifest.RESULTS).glob("*.json"))) == len(rows) - 1  # nothing run
+    assert jaxdem_main(["campaign", str(d / "tiny.toml"), "--out", str(tmp_path / "none"), "--table-so-far"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "none: no campaign results there" in err[0]
+
+
 def test_a_failed_test_is_retried_once_reported_and_kept_in_the_table(tiny, client):
     plan, d, r = tiny
     out = d / "failing"

@@ -39,6 +39,9 @@ def add_parser(sub) -> None:
                    "(e.g. tcp://10.0.0.1:8786) instead of a LocalCluster")
     c.add_argument("--retry-failed", action="store_true", help="run the tests whose result says failed again")
     c.add_argument("--out", default="results/campaign", help="campaign folder: table, manifest, results, histories")
+    c.add_argument("--table-so-far", action="store_true",
+                   help="run nothing: write the table of the tests ended so far in --out "
+                        "(<out>/database_so_far.csv) and count those still to run")
     c.add_argument("--json", action="store_true", help="print one JSON object, no progress bar")
 
 
@@ -68,6 +71,8 @@ def run(args) -> int:
         plan = dataclasses.replace(plan, particles=args.particles)
     params = load_toml(args.params) if args.params else MicroParams()
     params_source = str(params_path(args.params)) if args.params else "defaults (the paper's micro-parameters)"
+    if args.table_so_far:
+        return table_so_far(plan, params, args.out, args.json)
     xla_cache(args.out)
     if args.scheduler:
         try:
@@ -102,3 +107,25 @@ def run(args) -> int:
         for w in bad + capped:
             print(f"  {w['status']}: {w['system'] or 'intact'} {w['test']} sigma_3 {w['sigma3_MPa']} MPa: {w['cause']}")
     return 1 if bad else 0
+
+
+def table_so_far(plan, params, out, as_json: bool) -> int:
+    """``--table-so-far``: the table of the tests ended in ``out`` (the same rows the
+    finished campaign will have for them; sigma_I of a jointed row without its intact test
+    from Modified Lade fitted to the intact tests ended so far), nothing run."""
+    from jaxdem.campaign import manifest, table
+    from jaxdem.campaign.runner import results_so_far
+
+    if not (Path(out) / manifest.RESULTS).is_dir():
+        raise ValueError(f"--out {out}: no campaign results there (run the campaign first)")
+    results = results_so_far(plan, params, out)
+    rows = table.build(results, plan)
+    path = table.write(Path(out) / table.TABLE_SO_FAR, rows)
+    counts = {s: sum(w["status"] == s for w in rows) for s in ("done", "failed", "blocked", "capped")}
+    counts["pending"] = sum(r["status"] == "pending" for r in results)
+    if as_json:
+        print(dumps({"table": str(path), "counts": counts}))
+    else:
+        print(f"{counts['done']} tests done, {counts['failed']} failed, {counts['blocked']} blocked, "
+              f"{counts['pending']} pending (more once their biaxial tests end) -> {path}")
+    return 0

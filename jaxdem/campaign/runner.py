@@ -114,10 +114,14 @@ def _run_one(spec: TestSpec, plan: Plan, params: MicroParams, out, key: str) -> 
 
 def campaign_test(block: str, sigma3_index: int, step: int, plan: Plan, params: MicroParams, out: str,
                   ucs: dict | None = None, gate: dict | None = None, retry_failed: bool = False,
-                  fail=None) -> dict:
+                  fail=None, run: bool = True) -> dict:
     """One slot of the plan (a Dask task): resolve its stresses from the UCS and gate results,
     then read its finished result or run it (twice at most). Never raises for a test's own
-    failure: the result says ``status`` "done", "failed", "blocked" or "not planned"."""
+    failure: the result says ``status`` "done", "failed", "blocked" or "not planned".
+    ``run=False``: read only; a test not ended yet (or one whose UCS or gate has not) is
+    "pending"."""
+    if any(dep is not None and dep["status"] == "pending" for dep in (ucs, gate)):
+        return {"status": "pending", "block": block, "sigma3_index": sigma3_index, "step": step}
     for dep, what in ((ucs, "UCS test"), (gate, "biaxial test at this sigma_3")):
         if dep is not None and dep["status"] != "done":
             first = 1 if block == INTACT and sigma3_index == ucs_spec(plan).sigma3_index else 0  # k = 0: the UCS test
@@ -132,6 +136,9 @@ def campaign_test(block: str, sigma3_index: int, step: int, plan: Plan, params: 
     old = manifest.read_result(out, key)
     if old is not None and (old["status"] == "done" or not retry_failed):
         return old
+    if not run:
+        return {"status": "pending", "block": block, "sigma3_index": sigma3_index, "step": step,
+                "label": spec.label}
     causes, t0 = [], time.perf_counter()
     for attempt in (1, 2):
         try:
@@ -150,6 +157,28 @@ def campaign_test(block: str, sigma3_index: int, step: int, plan: Plan, params: 
               "wall_s": time.perf_counter() - t0, "history_dir": str(_history_dir(out, key))}
     manifest.write_result(out, result)
     return result
+
+
+def results_so_far(plan: Plan, params: MicroParams, out) -> list[dict]:
+    """Every slot of ``plan`` as far as the result files in ``out`` decide it, nothing run
+    (``campaign_test(run=False)`` in the plan's dependency order): the ended tests' results,
+    "blocked" and "not planned" as the campaign would say, "pending" for a test not ended
+    yet or one that waits on a test not ended (its stresses or whether it runs)."""
+    out = str(Path(out))
+    ucs = campaign_test(INTACT, ucs_spec(plan).sigma3_index, 0, plan, params, out, run=False)
+    results = [ucs]
+    for block in plan.blocks:
+        for i in range(len(plan.sigma3_fractions)):
+            gate = campaign_test(block, i, BIAXIAL, plan, params, out, ucs=ucs, run=False)
+            results.append(gate)
+            for k in range(plan.max_sigma2_steps):
+                if block == INTACT and k == 0 and i == ucs_spec(plan).sigma3_index:
+                    continue
+                r = campaign_test(block, i, k, plan, params, out, ucs=ucs, gate=gate, run=False)
+                results.append(r)
+                if r["status"] == "pending" and gate["status"] == "pending":
+                    break  # one pending row stands for the sigma_3's tests its gate will decide
+    return [r for r in results if r["status"] != "not planned"]
 
 
 @dataclasses.dataclass

@@ -32,6 +32,7 @@ from jaxdem.campaign.plan import INTACT, Plan
 from jaxdem.provenance import write_text_atomic
 
 TABLE = "database.csv"
+TABLE_SO_FAR = "database_so_far.csv"  # the ended tests of a campaign still running (``--table-so-far``)
 EXTRA = ("system", "test", "status", "sigma_I_source", "peak_reached", "end_reason", "result_file", "key", "cause")
 HEADER = COLUMNS + EXTRA
 BIAXIAL = -1
@@ -60,7 +61,8 @@ def _order(plan: Plan, r: dict):
 def build(results: list[dict], plan: Plan) -> list[dict]:
     """Table rows (dicts over HEADER) of the campaign's task results, in plan order:
     block (intact first), sigma_3, sigma_2 upward, the biaxial test last."""
-    results = sorted((r for r in results if r["status"] != "not planned"), key=lambda r: _order(plan, r))
+    results = sorted((r for r in results if r["status"] not in ("not planned", "pending")),
+                     key=lambda r: _order(plan, r))
     ucs = next((r for r in results if r["status"] == "done" and r["spec"]["block"] == INTACT
                 and r["spec"]["kind"] == "uniaxial"), None)
     sigma_c = ucs["summary"]["peak_MPa"] if ucs else None
