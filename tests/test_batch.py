@@ -33,14 +33,15 @@ def _member(sample, params, v, contact_capacity):
 @pytest.mark.skipif(not SAMPLE.is_file(), reason="tests/data/cube_N300_seed0.h5 not present")
 def test_batch_equals_single_runs_grows_together_and_reports_an_unstable_member():
     """Two loadings of the 300-particle cube (platens at 0.3 and 1 m/s: bonds break in
-    the faster) and a third member kicked to blow up, all starting with 8 touching
-    slots (the list overflows and grows in the batch): the two stable members end
+    the faster) and a third member kicked to blow up, all starting with 20 touching
+    slots (the list overflows once, in the fast member, and grows for the whole batch; from
+    8 it grew twice, a third compilation of the batch): the two stable members end
     where their single runs end (positions to 1e-12 of the cube's edge, the same broken
     bonds, the same wall stresses to 1e-9; the single runs with room from the start, as
     growth changes nothing, test_engine), the kicked one is reported by its index."""
     sample = load_sample(SAMPLE)
     params = MicroParams()
-    members = [_member(sample, params, v, 8) for v in (0.3, 1.0)]
+    members = [_member(sample, params, v, 20) for v in (0.3, 1.0)]
     model = params.model(1.0)
     model = model.replace(dt=jnp.asarray(0.8 * critical_timestep(members[0], model)))
     kicked = members[0].particles
@@ -48,7 +49,7 @@ def test_batch_equals_single_runs_grows_together_and_reports_an_unstable_member(
     b = batch.stack(members[:1] + [kicked] + members[1:])
     out, hist, failed = batch.run_batch(b, model, STEPS, record_every=REC, chunk_records=CHUNK)
     assert list(failed) == [1] and "member 1" in failed[1] and "moved" in failed[1]
-    assert out.nlist.contact_capacity > 8  # grew for the whole batch
+    assert out.nlist.contact_capacity > 20  # grew for the whole batch
     edge = float(np.ptp(sample.pos[:, 2]))
     broken = []
     nl0 = batch.unstack(out, 0).nlist
