@@ -35,11 +35,27 @@ def main(argv=None) -> int:
     try:
         with h5py.File(a.history, "r") as f:
             rec = json.loads(f.attrs["problem"])
+    except (OSError, KeyError, ValueError) as e:
+        print(f"validate_best: error: {a.history}: {e}", file=sys.stderr)
+        return 2
+    try:
         prob = api.load_problem(a.targets)
-        if prob.space.describe() != rec["space"] or prob.space.start.settings_repr() != rec["start"]:
-            print(f"validate_best: error: {a.targets}: its free parameters, bounds or start are not those of "
-                  f"the run in {a.history}", file=sys.stderr)
-            return 2
+    except (OSError, ValueError) as e:
+        print(f"validate_best: error: {a.targets}: {e}", file=sys.stderr)
+        return 2
+    mine = api.problem_record(prob, {}, "", 0)
+    if any(mine[k] != rec.get(k) for k in ("targets", "space", "start")):
+        print(f"validate_best: error: {a.targets}: its targets, free parameters, bounds or start are not those "
+              f"of the run in {a.history}", file=sys.stderr)
+        return 2
+    m = rec.get("measure", {})
+    if a.particles != m.get("particles") or m.get("test_kw"):
+        print(f"validate_best: error: --particles {a.particles}: the run in {a.history} measured "
+              f"{m.get('particles')} particles with test options {m.get('test_kw') or 'none'} "
+              "(the unseen seeds must be measured the same way; test options are not supported here)",
+              file=sys.stderr)
+        return 2
+    try:
         evs = api.warm_start_evaluations(a.history, rec, prob.space)
     except (OSError, KeyError, ValueError) as e:
         print(f"validate_best: error: {a.history}: {e}", file=sys.stderr)
@@ -59,7 +75,7 @@ def main(argv=None) -> int:
         last = evs[-1]
         report = {"method": rec["method"], "evaluations": len(evs), "simulated_tests": last.simulated_tests,
                   "wall_s": last.elapsed_s, "met": all(p["met"] for p in props.values()), "properties": props,
-                  "stopped": f"by hand after evaluation {len(evs)}; this file is its best, evaluation {k}",
+                  "stopped": f"its history ends after evaluation {len(evs)}; this file is its best, evaluation {k}",
                   "validation": v}
         api.add_all_seeds(prob, report, rec["measure"]["seeds"])
         write_text_atomic(a.params, f"# {a.history}\n" + api.params_header(report, rec["measure"])

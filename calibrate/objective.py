@@ -211,8 +211,8 @@ class LabMeasure:
 
 
 def _stored_value(v):
-    """A property read back from the store as it was measured: numbers as floats (None,
-    JSON's NaN, as NaN), lists (the triaxial points) element by element, text as text."""
+    """A property read back from the store: numbers as floats (ints too; None, JSON's null,
+    as NaN), lists (the triaxial points) element by element, text as text."""
     if isinstance(v, list):
         return [_stored_value(x) for x in v]
     if isinstance(v, str):

@@ -554,7 +554,10 @@ def test_stored_measurements_are_reused_by_another_run_and_its_validation(tmp_pa
     names = [t.name for t in prob.targets]
     fresh, back = Cheap(names, 300, (0,))._measure(TRUE, 0), Cheap(names, 300, (0,), store=store)
     back(TRUE, 0)  # measured and stored
-    read = back(TRUE, 0).properties  # read back: lists and text as measured, NaN as NaN
+    n_calls = len(calls)
+    again = back(TRUE, 0)
+    read = again.properties  # read back: lists and text as measured, NaN as NaN
+    assert len(calls) == n_calls and again.simulated_tests == 0
     assert read["triaxial_peak_MPa"] == fresh.properties["triaxial_peak_MPa"] and read["confinements"] == "lab"
     assert math.isnan(read["cohesion_MPa"]) and read["UCS_MPa"] == fresh.properties["UCS_MPa"]
 
@@ -589,11 +592,14 @@ def test_validate_best_writes_the_best_evaluation_with_its_unseen_seeds(tmp_path
     assert "NOT all within tolerance" in head and "unseen seeds [2]: E_GPa" in head and "all 3 seeds: UCS_MPa" in head
     calls[:] = []
     assert validate_best.main(args) == 0 and calls == []  # read back from the store
-    other = _targets_file(tmp_path / "o.toml", 0.01, FREE[:3])
     capsys.readouterr()
-    assert validate_best.main([hist, str(other), "--particles", "300", "--seeds", "2"]) == 2
+    for other in (_targets_file(tmp_path / "o.toml", 0.01, FREE[:3]), _targets_file(tmp_path / "tol.toml", 3.0)):
+        assert validate_best.main([hist, str(other), "--particles", "300", "--seeds", "2"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and other.name in err[0] and "not those of the run" in err[0]
+    assert validate_best.main([hist, str(toml), "--particles", "2000", "--seeds", "2"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "o.toml" in err[0] and "not those of the run" in err[0]
+    assert len(err) == 1 and "--particles 2000" in err[0] and "measured 300 particles" in err[0]
 
 
 # --- warm start: the first Jacobian fitted to an earlier run ----------------------------

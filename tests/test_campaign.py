@@ -216,7 +216,9 @@ def test_table_so_far_of_a_campaign_still_running(tiny, tmp_path, capsys):
     """--table-so-far runs nothing: on a finished campaign it writes the campaign's own table;
     with the jointed block's biaxial result gone (the gate not ended yet) that block's rows
     are left out, even those whose results exist (their stresses wait on the gate), and
-    counted pending; the intact rows stay as they were. No campaign there: one line, exit 2."""
+    counted pending; the intact rows stay as they were. With the intact gate gone as well,
+    the jointed tests that ended wait for sigma_I. No campaign there, or the options of
+    another campaign: one line, exit 2."""
     from jaxdem.campaign.runner import results_so_far
 
     plan, d, r = tiny
@@ -232,12 +234,29 @@ def test_table_so_far_of_a_campaign_still_running(tiny, tmp_path, capsys):
     assert jaxdem_main(args) == 0
     res = json.loads(capsys.readouterr().out)
     intact = [w for w in rows if w["system"] == INTACT]
-    assert res["counts"] == {"done": len(intact), "failed": 0, "blocked": 0, "capped": 0, "pending": 2}
+    assert res["counts"] == {"done": len(intact), "failed": 0, "blocked": 0, "capped": 0, "waiting": 0, "pending": 2}
     assert _rows(Path(res["table"])) == intact and Path(res["table"]).name == table.TABLE_SO_FAR
     assert len(list((out / manifest.RESULTS).glob("*.json"))) == len(rows) - 1  # nothing run
     assert jaxdem_main(["campaign", str(d / "tiny.toml"), "--out", str(tmp_path / "none"), "--table-so-far"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "none: no campaign results there" in err[0]
+    # The intact biaxial result gone too: only the UCS test is an intact test ended, so the
+    # jointed rows, whose sigma_I needs the intact tests, have ended but wait for it.
+    out2 = tmp_path / "intact_gate_running"
+    shutil.copytree(r.table.parent / manifest.RESULTS, out2 / manifest.RESULTS)
+    ibx = next(w for w in rows if w["system"] == INTACT and w["test"] == "biaxial")
+    (out2 / ibx["result_file"]).unlink()
+    assert jaxdem_main(["campaign", str(d / "tiny.toml"), "--out", str(out2), "--table-so-far", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    got = _rows(Path(res["table"]))
+    assert [(w["system"], w["test"], w["status"]) for w in got] == [(INTACT, "uniaxial", "done")] + [
+        (SYSTEM, w["test"], "waiting") for w in rows if w["system"] == SYSTEM]
+    assert res["counts"]["pending"] == 2 and res["counts"]["failed"] == 0
+    # Another resolution than the campaign's: its keys match nothing; said, not an empty table.
+    assert jaxdem_main(["campaign", str(d / "tiny.toml"), "--particles", "500", "--out", str(out),
+                        "--table-so-far"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "none of its results is this plan's UCS test" in err[0] and "500 particles" in err[0]
 
 
 def test_a_failed_test_is_retried_once_reported_and_kept_in_the_table(tiny, client):

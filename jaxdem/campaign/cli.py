@@ -110,22 +110,26 @@ def run(args) -> int:
 
 
 def table_so_far(plan, params, out, as_json: bool) -> int:
-    """``--table-so-far``: the table of the tests ended in ``out`` (the same rows the
-    finished campaign will have for them; sigma_I of a jointed row without its intact test
-    from Modified Lade fitted to the intact tests ended so far), nothing run."""
+    """``--table-so-far``: the table of the tests ended in ``out``, nothing run: the rows
+    the finished campaign will have for them, except sigma_I where it comes from Modified
+    Lade (fitted to the intact tests ended so far; "waiting" with fewer than 3)."""
     from jaxdem.campaign import manifest, table
     from jaxdem.campaign.runner import results_so_far
 
     if not (Path(out) / manifest.RESULTS).is_dir():
         raise ValueError(f"--out {out}: no campaign results there (run the campaign first)")
     results = results_so_far(plan, params, out)
-    rows = table.build(results, plan)
+    if results[0]["status"] == "pending" and any((Path(out) / manifest.RESULTS).glob("*.json")):
+        raise ValueError(f"--out {out}: none of its results is this plan's UCS test at these parameters and "
+                         f"{plan.particles} particles (give the campaign's plan, --particles and --params)")
+    rows = table.build(results, plan, so_far=True)
     path = table.write(Path(out) / table.TABLE_SO_FAR, rows)
-    counts = {s: sum(w["status"] == s for w in rows) for s in ("done", "failed", "blocked", "capped")}
+    counts = {s: sum(w["status"] == s for w in rows) for s in ("done", "failed", "blocked", "capped", "waiting")}
     counts["pending"] = sum(r["status"] == "pending" for r in results)
     if as_json:
         print(dumps({"table": str(path), "counts": counts}))
     else:
         print(f"{counts['done']} tests done, {counts['failed']} failed, {counts['blocked']} blocked, "
-              f"{counts['pending']} pending (more once their biaxial tests end) -> {path}")
+              f"{counts['waiting']} ended waiting for sigma_I, {counts['pending']} pending (more once their "
+              f"biaxial tests end) -> {path}")
     return 0

@@ -163,7 +163,8 @@ def results_so_far(plan: Plan, params: MicroParams, out) -> list[dict]:
     """Every slot of ``plan`` as far as the result files in ``out`` decide it, nothing run
     (``campaign_test(run=False)`` in the plan's dependency order): the ended tests' results,
     "blocked" and "not planned" as the campaign would say, "pending" for a test not ended
-    yet or one that waits on a test not ended (its stresses or whether it runs)."""
+    yet or one that waits on a test not ended (its stresses or whether it runs). The first
+    is the UCS test."""
     out = str(Path(out))
     ucs = campaign_test(INTACT, ucs_spec(plan).sigma3_index, 0, plan, params, out, run=False)
     results = [ucs]

@@ -58,9 +58,11 @@ def _order(plan: Plan, r: dict):
     return plan.blocks.index(s["block"]), s["sigma3_index"], step == BIAXIAL, step
 
 
-def build(results: list[dict], plan: Plan) -> list[dict]:
+def build(results: list[dict], plan: Plan, so_far: bool = False) -> list[dict]:
     """Table rows (dicts over HEADER) of the campaign's task results, in plan order:
-    block (intact first), sigma_3, sigma_2 upward, the biaxial test last."""
+    block (intact first), sigma_3, sigma_2 upward, the biaxial test last. ``so_far``: the
+    results of a campaign still running: a row whose sigma_I needs more intact tests than
+    have ended is "waiting", not failed."""
     results = sorted((r for r in results if r["status"] not in ("not planned", "pending")),
                      key=lambda r: _order(plan, r))
     ucs = next((r for r in results if r["status"] == "done" and r["spec"]["block"] == INTACT
@@ -104,7 +106,10 @@ def build(results: list[dict], plan: Plan) -> list[dict]:
             w.update(sigma_I_MPa=exact[(w["sigma2_MPa"], w["sigma3_MPa"])], sigma_I_source="test")
         else:
             lade = _lade(intact_done) if lade is None else lade
-            if lade is None:
+            if lade is None and so_far:
+                w.update(status="waiting", cause="sigma_I: fewer than 3 intact tests ended so far to fit "
+                                                  "Modified Lade to")
+            elif lade is None:
                 w.update(status="failed", cause="no sigma_I: fewer than 3 intact tests ended to fit Modified Lade to")
             else:
                 w.update(sigma_I_MPa=lade(w["sigma2_MPa"], w["sigma3_MPa"]), sigma_I_source="lade")
