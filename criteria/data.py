@@ -2,8 +2,9 @@
 
 File columns (MPa; F columns dimensionless): sigma1_MPa (the strength sigma_J, or sigma_I
 for intact tests), sigma2_MPa, sigma3_MPa, sigma_I_MPa, sigma_c_MPa, F11, F22, F33,
-optional system (a label such as '030/15+075/45'), optional status (CSV: rows whose
-status is not "done", e.g. a simulation campaign's failed tests, are left out, and
+optional system (a label such as '030/15+075/45'), optional status and peak_reached
+(CSV: rows whose status is not "done", e.g. a simulation campaign's failed tests, or whose
+peak_reached is "false", a test ended before its peak, are left out, and
 ``StrengthData.left_out`` lists them). Inside the code stresses are Pa.
 HDF5 files hold one 1-D dataset per column at the file root (system as strings).
 """
@@ -176,8 +177,13 @@ def _load_csv(path: str, required) -> StrengthData:
     system = [] if "system" in index else None
     body = [(i, r) for i, r in enumerate(rows[1:], start=1) if any(cell.strip() for cell in r)]
     left_out = ()
-    if "status" in index:
-        left_out = tuple(i for i, r in body if len(r) == len(header) and r[index["status"]].strip() != "done")
+    if "status" in index or "peak_reached" in index:
+        # A campaign row that is not done, or whose test ended before its peak (its sigma_1 is
+        # not a strength), is left out.
+        def out(r):
+            return (("status" in index and r[index["status"]].strip() != "done")
+                    or ("peak_reached" in index and r[index["peak_reached"]].strip().lower() == "false"))
+        left_out = tuple(i for i, r in body if len(r) == len(header) and out(r))
         body = [(i, r) for i, r in body if i not in left_out]
     for i, r in body:
         if len(r) != len(header):

@@ -104,3 +104,17 @@ def test_hdf5_validation_names_row_and_column(tmp_path):
 def test_make_validates_in_memory_arrays():
     with pytest.raises(ValueError, match=r"<memory>: row 1, column sigma2_MPa"):
         cd.make([1e6], [2e6], [0.0])
+
+
+def test_campaign_rows_not_done_or_without_their_peak_are_left_out(tmp_path):
+    """A campaign table's rows whose status is not done, or whose test ended before its
+    peak (peak_reached false: sigma_1 is not a strength), are left out and listed."""
+    from criteria import data as cdata
+    head = "sigma1_MPa,sigma2_MPa,sigma3_MPa,sigma_I_MPa,sigma_c_MPa,F11,F22,F33,system,status,peak_reached\n"
+    rows = ["6.0,1.0,1.0,6.0,5.0,0,0,0,,done,true", "0.27,0.27,0.0,6.2,5.0,3.3,0.18,0.06,030/15,done,false",
+            "4.0,1.0,1.0,6.0,5.0,1,1,1,030/45,done,true", ",,1.0,,5.0,,,,030/45,failed,"]
+    path = tmp_path / "t.csv"
+    path.write_text(head + "\n".join(rows) + "\n")
+    d = cdata.load(path)
+    assert d.n == 2 and d.left_out == (2, 4)
+    assert list(d.system) == ["", "030/45"]
