@@ -47,7 +47,7 @@ def main(argv=None) -> int:
     params = dataclasses.replace(rock, **joint_fields)
     accepted = f"# shipped with tolerances unmet: {' '.join(a.accept_unmet.split())}\n" if unmet else ""
     text = (accepted + f"# [rock] from {rock_path.name} of the rock calibration:\n" + "\n".join(rock_head) + "\n"
-            f"# [joint] from the joint calibration ({joint_path.name}):\n" + "\n".join(joint_head) + "\n"
+            f"# [joint] from {joint_path.name}:\n" + "\n".join(joint_head) + "\n"
             + dump_toml(params))
     out = a.out_dir / f"{a.name}.toml"
     out.write_text(text)

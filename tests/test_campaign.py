@@ -170,6 +170,20 @@ def test_the_manifest_key_changes_with_every_setting_that_decides_a_result(tiny)
     assert len({base, *changed, *later.values()}) == 1 + len(changed) + len(later)
 
 
+def test_an_intact_tests_key_leaves_out_the_joint_and_nothing_else(tiny):
+    plan, *_ = tiny
+    intact = manifest.TestSpec(INTACT, "triaxial", 0.7, 0.7, 0, 0)
+    jointed = dataclasses.replace(intact, block=SYSTEM)
+    joint = MicroParams(joint_B=30e3, joint_k_n=1e9, joint_k_s=2e9, joint_friction=0.4, joint_dilation_deg=5.0,
+                        joint_radius_multiplier=0.9)
+    assert manifest.key(intact, plan, joint) == manifest.key(intact, plan, MicroParams())
+    assert manifest.key(jointed, plan, joint) != manifest.key(jointed, plan, MicroParams())
+    assert manifest.key(intact, plan, MicroParams(friction=0.61)) != manifest.key(intact, plan, MicroParams())
+    kept = set(manifest.settings(intact, plan, MicroParams())["params"])
+    from jaxdem.params import ADDED_LATER
+    assert kept == {f.name for f in dataclasses.fields(MicroParams) if not f.name.startswith("joint_")} - set(ADDED_LATER)
+
+
 def test_the_table_round_trips_into_criteria(tiny, capsys):
     _, _, r = tiny
     rows = _rows(r.table)

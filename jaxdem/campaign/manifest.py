@@ -50,12 +50,17 @@ class TestSpec:
 
 
 def settings(spec: TestSpec, plan: Plan, params: MicroParams) -> dict:
-    """Everything that decides the test's result (the code version is added by run_key)."""
+    """Everything that decides the test's result (the code version is added by run_key).
+    An intact test's key leaves out the joint's micro-parameters: they cannot change it, and
+    a campaign that changes its joint keeps its intact block."""
+    micro = params.as_settings()
+    if spec.block == INTACT:
+        micro = {k: v for k, v in micro.items() if not k.startswith("joint_")}
     out = {
         "test": spec.kind, "sigma3_MPa": spec.sigma3_MPa, "sigma2_MPa": spec.sigma2_MPa,
         "joints": spec.block, "joint_spacing_m": plan.joint_spacing_m if spec.block != INTACT else None,
         "joints_per_set": plan.joints_per_set if spec.block != INTACT else None,
-        "params": params.as_settings(), "particles": plan.particles, "seed": plan.seed,
+        "params": micro, "particles": plan.particles, "seed": plan.seed,
         "strain_rate_per_s": plan.strain_rate_per_s, "strain_limit": plan.strain_limit,
         "equilibrium_tol": plan.equilibrium_tol, "record_every": plan.record_every, "drop_to": DROP_TO,
         "dtype": "float64",
