@@ -221,6 +221,7 @@ def test_resume_after_sigkill_loses_and_duplicates_nothing(tiny, client, cube_ca
     assert 2 <= len(before) < total and not (out / table.TABLE).exists()
     resumed = run_campaign(plan, MicroParams(), out, client, progress=False)
     assert resumed.table.read_text() == r.table.read_text()  # the same table as the uninterrupted run
+    assert resumed.resumed == len(before)  # read, not run (and left out of the progress bar's rate)
     after = {f.name: f.read_bytes() for f in (out / manifest.RESULTS).glob("*.json")}
     assert len(after) == total and all(after[k] == v for k, v in before.items())  # finished ones not rerun
     assert not list((out / manifest.RESULTS).glob(".*.tmp"))

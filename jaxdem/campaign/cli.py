@@ -97,13 +97,13 @@ def run(args) -> int:
     capped = [w for w in r.rows if w["status"] == "capped"]
     if args.json:
         print(dumps({"table": str(r.table), "manifest": str(r.manifest), "counts": r.counts,
-                          "wall_s": r.wall_s, "dashboard": client.dashboard_link,
+                          "resumed": r.resumed, "wall_s": r.wall_s, "dashboard": client.dashboard_link,
                           "not_done": [{"system": w["system"], "test": w["test"], "sigma3_MPa": w["sigma3_MPa"],
                                         "sigma2_MPa": w["sigma2_MPa"], "status": w["status"], "cause": w["cause"]}
                                        for w in bad + capped]}))
     else:
         print(f"{r.counts['done']} tests done, {r.counts['failed']} failed, {r.counts['blocked']} blocked "
-              f"in {r.wall_s:.0f} s -> {r.table} (manifest {r.manifest})")
+              f"in {r.wall_s:.0f} s ({r.resumed} read from an earlier run) -> {r.table} (manifest {r.manifest})")
         for w in bad + capped:
             print(f"  {w['status']}: {w['system'] or 'intact'} {w['test']} sigma_3 {w['sigma3_MPa']} MPa: {w['cause']}")
     return 1 if bad else 0

@@ -189,6 +189,7 @@ class CampaignResult:
     rows: list[dict]
     counts: dict
     wall_s: float
+    resumed: int = 0  # tests whose result an earlier run had written (read, not run)
 
 
 def _planned_after(result: dict, plan: Plan) -> int:
@@ -212,7 +213,7 @@ def run_campaign(plan: Plan, params: MicroParams, out, client, params_source: st
 
     from jaxdem.campaign import table
 
-    t0 = time.perf_counter()
+    t0, started = time.perf_counter(), time.time()
     check_workers(client)
     out = str(Path(out))
     Path(out, manifest.RESULTS).mkdir(parents=True, exist_ok=True)
@@ -234,10 +235,12 @@ def run_campaign(plan: Plan, params: MicroParams, out, client, params_source: st
                                   key=f"test-{b}-{i}-{k}-{run}")
                 slots[f] = (block, i, k)
     futures = list(slots)
-    results, entries = [], {}
+    results, entries, resumed = [], {}, 0
     ucs_MPa = None
+    # smoothing 0: the rate is the mean over the tests run by this run (``initial`` counts
+    # those read from an earlier run's files), so the time left is not that of a file read.
     bar = tqdm(total=1 + len(plan.blocks) * len(plan.sigma3_fractions), unit="test", disable=not progress,
-               file=sys.stderr, desc="campaign")
+               file=sys.stderr, desc="campaign", smoothing=0)
     for fut in as_completed(futures):
         if fut.status == "error":  # a task that died outside a test (e.g. its worker was lost)
             block, i, k = slots[fut]
@@ -254,6 +257,10 @@ def run_campaign(plan: Plan, params: MicroParams, out, client, params_source: st
             entries[r["key"]] = {"status": r["status"], "label": r["label"], "result": str(
                 manifest.result_path(out, r["key"]).relative_to(out)), "cause": r["cause"], "spec": r["spec"]}
             manifest.write_manifest(out, plan, params_source, entries)
+            if manifest.result_path(out, r["key"]).stat().st_mtime < started:
+                resumed += 1
+                if not bar.disable:  # a disabled bar has no counters
+                    bar.initial += 1
             if ucs_MPa is not None:
                 bar.total += _planned_after({**r, "ucs_MPa": ucs_MPa}, plan)
         bar.update(1)
@@ -262,4 +269,4 @@ def run_campaign(plan: Plan, params: MicroParams, out, client, params_source: st
     rows = client.submit(table.build, results, plan, pure=False).result()
     path = table.write(Path(out) / table.TABLE, rows)
     counts = {s: sum(r["status"] == s for r in rows) for s in ("done", "failed", "blocked", "capped")}
-    return CampaignResult(path, Path(out) / manifest.MANIFEST, rows, counts, time.perf_counter() - t0)
+    return CampaignResult(path, Path(out) / manifest.MANIFEST, rows, counts, time.perf_counter() - t0, resumed)
