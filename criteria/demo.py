@@ -25,9 +25,14 @@ __all__ = ["main", "run", "run_database", "committed_table"]
 
 
 def committed_table(path=None):
-    """The committed database's path (default ``database.COMMITTED_TABLE``) if it exists with at
-    least one done jointed row, else None."""
-    path = database.COMMITTED_TABLE if path is None else path
+    """The committed database's path if it exists with at least one done jointed row, else None.
+    Default: ``database.COMMITTED_TABLE`` (a finished campaign's table), else the table of the
+    tests ended so far beside it (a campaign still running, ``--table-so-far``)."""
+    if path is None:
+        for p in (database.COMMITTED_TABLE, database.COMMITTED_TABLE.with_name(_table_so_far())):
+            if (found := committed_table(p)) is not None:
+                return found
+        return None
     if not os.path.isfile(path):
         return None
     try:
@@ -35,6 +40,16 @@ def committed_table(path=None):
     except ValueError:
         return None
     return str(path) if info.done_jointed > 0 else None
+
+
+def _table_so_far() -> str:
+    from jaxdem.campaign.table import TABLE_SO_FAR  # here: the campaign imports criteria
+    return TABLE_SO_FAR
+
+
+def is_partial(table) -> bool:
+    """Whether ``table`` is a running campaign's table of the tests ended so far."""
+    return os.path.basename(str(table)) == _table_so_far()
 
 
 def main(out_dir: str = "results/criteria_demo", table: str | None = None, noise: float = 0.02, seed: int = 0,
@@ -47,7 +62,8 @@ def main(out_dir: str = "results/criteria_demo", table: str | None = None, noise
     if table is None:
         table = committed_table()
         if table is None:
-            log(f"criteria demo: no committed database with done jointed tests at {database.COMMITTED_TABLE}: "
+            log(f"criteria demo: no committed database with done jointed tests at {database.COMMITTED_TABLE} "
+                f"(nor a table of the tests ended so far beside it): "
                 f"the demo falls back to a SYNTHETIC database")
             return run(out_dir, noise=noise, seed=seed, log=log)
     return run_database(table, out_dir, seed=seed, log=log)
@@ -62,7 +78,9 @@ def run_database(table, out_dir: str = "results/criteria_demo", criteria=("eq13"
     t0 = time.perf_counter()
     info = database.table_info(table)
     data = cdata.load(table)
-    log(f"criteria demo -- SIMULATED DATABASE {info.line()}")
+    partial = is_partial(table)
+    log(f"criteria demo -- SIMULATED DATABASE{', PARTIAL (the tests a running campaign has ended so far)' if partial else ''}"
+        f" {info.line()}")
     fits = database.fit_all(data, criteria, seed=seed)
     for f in fits.values():
         log("  " + f.line())
@@ -72,7 +90,7 @@ def run_database(table, out_dir: str = "results/criteria_demo", criteria=("eq13"
     # The R^2 grids and the intact fit cost compilations: `python -m criteria figures` draws them.
     paths = plots.database_figures(data, out_dir, prefix="", fits=fits, cvs=[cv] if cv is not None else [],
                                    grid_points=0, intact_fit=False)
-    summary = {"table": dataclasses.asdict(info), "fits": {k: v.to_json() for k, v in fits.items()},
+    summary = {"table": dataclasses.asdict(info), "partial": partial, "fits": {k: v.to_json() for k, v in fits.items()},
                "crossval": None if cv is None else cv.to_json(), "figures": [str(p) for p in paths.values()],
                "seconds": time.perf_counter() - t0}
     write_text_atomic(os.path.join(out_dir, "summary.json"), dumps(summary, indent=2) + "\n")

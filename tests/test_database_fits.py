@@ -11,6 +11,7 @@ import json
 import math
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -213,7 +214,17 @@ def test_table_info_and_the_demo_on_the_committed_table(table_a, tmp_path, monke
     assert s["fits"]["eq14"]["paper"]["params"] == {"a": 0.404, "b": 0.972}
     assert len(s["crossval"]["folds"]) == 4
     assert json.loads((tmp_path / "demo" / "summary.json").read_text())["table"]["path"] == path
-    assert (tmp_path / "demo" / "predicted_vs_simulated.png").stat().st_size > 0
+    assert (tmp_path / "demo" / "predicted_vs_simulated.png").stat().st_size > 0 and s["partial"] is False
+    # A campaign still running: no database.csv, its table so far beside it is what the demo fits, and says so.
+    from jaxdem.campaign.table import TABLE_SO_FAR
+    Path(path).rename(folder / TABLE_SO_FAR)
+    assert demo.committed_table() == str(folder / TABLE_SO_FAR)
+    lines = []
+    s = demo.main(str(tmp_path / "demo_partial"), log=lines.append)
+    assert lines[0].startswith("criteria demo -- SIMULATED DATABASE, PARTIAL") and s["partial"] is True
+    np.testing.assert_allclose(list(s["fits"]["eq13"]["params"].values()), TRUE13, rtol=1e-6)
+    (folder / TABLE_SO_FAR).unlink()
+    assert demo.committed_table() is None  # neither: the demo is the synthetic one
 
 
 def test_bad_input_one_line_exit_2(table_a, tmp_path, capsys):
