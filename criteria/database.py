@@ -70,22 +70,34 @@ def determined(criterion, theta, data, keep=None) -> tuple[bool, str, float]:
     """Whether ``data`` determine the coefficients at theta: (ok, reason, condition number).
 
     keep: a mask of the rows that count (others are neutral rows); n is their number.
-    Not determined: n <= m + 1, or a flat direction, where the condition number of the
+    Not determined: n <= m + 1; a limiting form (a coefficient at one of its hard bounds, to
+    1e-6 of its box, or one whose effect over its value and box is below 1e-9 of the
+    predictions); or a flat direction, where the condition number of the
     column-scaled Jacobian exceeds ``fit.FLAT_CONDITION``; the reason names the coefficients
     of the flattest direction."""
     m = criterion.m
-    _, J = fit._jacobian_fn(criterion)(np.asarray(theta, dtype=float), data)
-    J = np.asarray(J)
+    pred, J = fit._jacobian_fn(criterion)(np.asarray(theta, dtype=float), data)
+    pred, J = np.asarray(pred), np.asarray(J)
     if keep is not None:
-        J = J[np.asarray(keep)]
+        pred, J = pred[np.asarray(keep)], J[np.asarray(keep)]
     n = J.shape[0]
     if n <= m + 1:
         return False, f"{n} tests are too few for {m} coefficients (need more than {m + 1})", math.inf
-    scale = np.linalg.norm(J, axis=0)
+    theta = np.asarray(theta, dtype=float)
+    low, high = (np.asarray(b, dtype=float) for b in criterion.box(data))
     names = [p.report_name for p in criterion.params]
-    if np.any(scale == 0):
-        dead = [nm for nm, s in zip(names, scale) if s == 0]
-        return False, f"{', '.join(dead)} not determined (no effect on any prediction)", math.inf
+    at = [f"{p.report_name} = {p.to_report(t):.3g} at its {'lower' if b == p.lower else 'upper'} bound {p.to_report(b):g}"
+          for p, t, span in zip(criterion.params, theta, high - low) for b in (p.lower, p.upper)
+          if math.isfinite(b) and abs(t - b) < 1e-6 * span]
+    # A coefficient's effect over the larger of its value and its box, against the predictions:
+    # nil where the fit went to a limiting form (Eq. 13's q once p -> 0, or q -> inf).
+    scale = np.linalg.norm(J, axis=0)
+    reach = scale * np.maximum(np.abs(theta), high - low) / max(float(np.linalg.norm(pred)), 1e-300)
+    dead = [nm for nm, r in zip(names, reach) if not r > 1e-9]
+    if at or dead:
+        why = "; ".join(at + ([f"{', '.join(dead)} without effect on any prediction there"] if dead else []))
+        return False, (f"{why}: these data ask for a limiting form of the criterion, where its coefficients "
+                       f"are not all determined"), math.inf
     _, sv, vt = np.linalg.svd(J / scale, full_matrices=False)
     cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
     if not cond < fit.FLAT_CONDITION:

@@ -112,6 +112,23 @@ def test_undetermined_sigma3_branch_is_flagged_without_coefficients():
     assert few.gd is None and "too few" in few.reason
 
 
+def test_a_fit_at_the_criterions_limiting_form_is_not_determined():
+    # One system with S_r = 0.9 at every stress: the least squares ask for Eq. 13 with p -> 0 or
+    # q -> inf (S_r = exp(-lambda (F22 + F33)), the other without effect) and Eq. 14 with b -> 0.
+    b = _table(*B_PLAN, intact_rows=False)
+    one = b.take(np.array([s == SYSTEMS[0] for s in b.system]))
+    flat = cdata.make(0.9 * np.asarray(one.sigma_I), one.sigma2, one.sigma3, one.sigma_I, SC, one.F11, one.F22,
+                      one.F33, system=one.system, source="flat")
+    fits = database.fit_all(flat, ["eq13", "eq14"])
+    for name, coefs in (("eq13", ("p = ", "q without effect")), ("eq14", ("b = ", "b without effect"))):
+        f = fits[name]
+        assert not f.determined and f.condition == math.inf and f.to_json()["params"] is None
+        assert "limiting form" in f.reason and any(c in f.reason for c in coefs), f.reason
+        assert f.gd.r2 > 1 - 1e-9  # the limiting form fits S_r = 0.9 exactly: a fit, not a failure
+    # The same rows with Eq. 13's own stress dependence are determined (the bound test is not always on).
+    assert database.fit_all(one, ["eq13"])["eq13"].determined
+
+
 def test_crossval_noise_free_recovers_the_truth_in_every_fold(table_a):
     cv = database.crossval(table_a, "eq13")
     assert [f.system for f in cv.folds] == list(SYSTEMS)

@@ -15,5 +15,13 @@ def test_database_notebook_runs(tmp_path, monkeypatch):
     nb = nbformat.read(os.path.join(ROOT, "notebooks", "database.ipynb"), as_version=4)
     NotebookClient(nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}).execute()
     outputs = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []))
-    assert "rows done of" in outputs and "leave-one-joint-system-out" in outputs
+    from criteria import database, demo
+
+    # The committed table grows while the campaign runs: what the notebook says follows from it.
+    table = demo.committed_table() or str(database.RESOLUTION_TABLE)
+    systems = len(database.table_info(table).systems)
+    assert database.table_info(table).line() in outputs
+    assert ("PARTIAL" in outputs) == demo.is_partial(table)
+    assert ("leave-one-joint-system-out" in outputs) == (systems > 1)
+    assert ("cross-validation needs 2 or more joint systems" in outputs) == (systems < 2)
     assert (tmp_path / "database_figures" / "database_predicted_vs_simulated.png").stat().st_size > 0
