@@ -67,6 +67,19 @@ def canonical(obj):
     return _plain(obj, repr, strict=True)
 
 
+def shown_path(path) -> str:
+    """``path`` for a record that a fresh clone elsewhere can read: relative to the checkout
+    when inside it (``jaxdem/data/params/database-4000.toml``), else absolute; a text that
+    names no file ("defaults") as it is."""
+    if not Path(path).exists():
+        return str(path)
+    p = Path(path).resolve()
+    try:
+        return str(p.relative_to(Path(__file__).resolve().parents[1]))
+    except ValueError:
+        return str(p)
+
+
 def run_key(settings: dict, version: str = __version__) -> str:
     """A ``KEY_LENGTH``-hex-digit hash of ``settings`` and the code version."""
     text = json.dumps({"settings": canonical(settings), "version": version}, sort_keys=True,

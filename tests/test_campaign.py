@@ -355,3 +355,17 @@ def test_bad_plan_files_get_one_line_naming_file_and_key(tmp_path, capsys, text,
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"jaxdem: error: {path}: ") and where in err and "\n" not in err
     assert not (tmp_path / "out").exists()
+
+
+def test_the_manifest_names_its_plan_and_parameters_so_that_another_checkout_reads_them(tmp_path):
+    from jaxdem.params import params_path
+    from jaxdem.provenance import shown_path
+
+    assert shown_path(params_path("database-4000")) == os.path.join("jaxdem", "data", "params", "database-4000.toml")
+    outside = tmp_path / "p.toml"
+    outside.write_text("")
+    assert shown_path(outside) == str(outside.resolve()) and shown_path("<defaults>") == "<defaults>"
+    plan = dataclasses.replace(load_plan(None), particles=300)
+    m = json.loads(manifest.write_manifest(tmp_path, plan, shown_path(params_path("database-4000")), {}).read_text())
+    assert m["plan"] == os.path.join("jaxdem", "campaign", "paper.toml")
+    assert (ROOT / m["params"]).is_file() and (ROOT / m["plan"]).is_file()

@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 from jaxdem.lab.options import positive_int
-from jaxdem.provenance import dumps
+from jaxdem.provenance import dumps, shown_path
 
 # Measured on this project's shared 2-core machine (docs/database.md, "Workers and threads").
 DEFAULT_WORKERS = 2
@@ -70,7 +70,7 @@ def run(args) -> int:
     if args.particles is not None:
         plan = dataclasses.replace(plan, particles=args.particles)
     params = load_toml(args.params) if args.params else MicroParams()
-    params_source = str(params_path(args.params)) if args.params else "defaults (the paper's micro-parameters)"
+    params_source = shown_path(params_path(args.params)) if args.params else "defaults (the paper's micro-parameters)"
     if args.table_so_far:
         return table_so_far(plan, params, args.out, args.json)
     xla_cache(args.out)

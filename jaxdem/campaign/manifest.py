@@ -20,7 +20,7 @@ from pathlib import Path
 from jaxdem import __version__
 from jaxdem.campaign.plan import INTACT, Plan
 from jaxdem.params import MicroParams
-from jaxdem.provenance import run_key, write_json_atomic
+from jaxdem.provenance import run_key, shown_path, write_json_atomic
 
 RESULTS = "results"
 HISTORIES = "histories"
@@ -98,6 +98,6 @@ def write_manifest(out, plan: Plan, params_source: str, entries: dict) -> Path:
     """``manifest.json``: the plan's source, the parameters' source, the code version and
     {key: entry} for every test decided so far."""
     path = Path(out) / MANIFEST
-    write_json_atomic(path, {"plan": plan.source, "params": params_source, "code_version": __version__,
+    write_json_atomic(path, {"plan": shown_path(plan.source), "params": params_source, "code_version": __version__,
                              "tests": dict(sorted(entries.items()))})
     return path
