@@ -28,7 +28,7 @@ from criteria.joints import parse_system
 from criteria.synthetic import PAPER_SYSTEMS
 from jaxdem.campaign import manifest, table
 from jaxdem.campaign.plan import INTACT, PAPER_PLAN, load_plan
-from jaxdem.campaign.runner import FailOn, run_campaign
+from jaxdem.campaign.runner import BIAXIAL, FailOn, run_campaign
 from jaxdem.io import load_sample
 from jaxdem.cli import main as jaxdem_main
 from jaxdem.params import MicroParams
@@ -54,9 +54,11 @@ record_every = 40
 
 @pytest.fixture(scope="module")
 def client():
-    from dask.distributed import Client, LocalCluster
+    from dask.distributed import Client
 
-    with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster:
+    from jaxdem.campaign.runner import local_cluster
+
+    with local_cluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster:
         with Client(cluster) as c:
             yield c
 
@@ -369,3 +371,35 @@ def test_the_manifest_names_its_plan_and_parameters_so_that_another_checkout_rea
     m = json.loads(manifest.write_manifest(tmp_path, plan, shown_path(params_path("database-4000")), {}).read_text())
     assert m["plan"] == os.path.join("jaxdem", "campaign", "paper.toml")
     assert (ROOT / m["params"]).is_file() and (ROOT / m["plan"]).is_file()
+
+
+def test_every_biaxial_test_starts_before_any_gated_test():
+    """The paper's plan (13 blocks x 4 sigma_3: 52 biaxial tests; 3 gated tests each)
+    submitted as the campaign
+    submits it, each task recording when it starts, on ``local_cluster`` (one worker, one
+    thread): the biaxial tests, priority 10, all start before the first gated test. On a
+    scheduler with Dask's default worker-saturation the 52 form a root-ish group, wait in
+    its queue and start after the gated tests of the first gates (docs/database.md)."""
+    from dask.distributed import Client, Event, wait
+
+    from jaxdem.campaign.runner import local_cluster, scheduler_queues, submit_plan
+
+    def task(block, i, step, ucs=None, gate=None):  # (kind, when it started)
+        if ucs is None:  # the UCS test waits until every task is submitted, as minutes-long tests do
+            Event("submitted").wait(60)
+        t = time.perf_counter()
+        time.sleep(0.02)
+        return "ucs" if ucs is None else "biaxial" if step == BIAXIAL else "gated", t
+
+    plan = dataclasses.replace(load_plan(None), max_sigma2_steps=3)
+    with local_cluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=":0") as cluster:
+        with Client(cluster) as c:
+            assert not scheduler_queues(c)
+            _, slots = submit_plan(c, plan, task)
+            Event("submitted").set()
+            wait(list(slots))
+            started = [kind for kind, _ in sorted((f.result() for f in slots), key=lambda r: r[1])]
+    biaxial = [n for n, kind in enumerate(started) if kind == "biaxial"]
+    gated = [n for n, kind in enumerate(started) if kind == "gated"]
+    assert started[0] == "ucs" and len(biaxial) == len(plan.blocks) * len(plan.sigma3_fractions) == 52
+    assert len(started) == len(slots) and max(biaxial) < min(gated)

@@ -59,10 +59,10 @@ def xla_cache(out) -> str:
 
 
 def run(args) -> int:
-    from dask.distributed import Client, LocalCluster
+    from dask.distributed import Client
 
     from jaxdem.campaign.plan import load_plan
-    from jaxdem.campaign.runner import run_campaign
+    from jaxdem.campaign.runner import local_cluster, run_campaign
     from jaxdem.lab.samples import cached_sample
     from jaxdem.params import MicroParams, load_toml, params_path
 
@@ -81,7 +81,7 @@ def run(args) -> int:
             raise ValueError(f"--scheduler {args.scheduler}: cannot connect ({' '.join(str(e).split())})") from None
     else:
         cached_sample(plan.particles, plan.seed)  # genesis once here, not in every worker at once
-        cluster = LocalCluster(n_workers=args.workers, threads_per_worker=args.threads_per_worker,
+        cluster = local_cluster(n_workers=args.workers, threads_per_worker=args.threads_per_worker,
                                processes=not args.in_process, dashboard_address=":0", silence_logs=logging.ERROR)
         client = Client(cluster)
     try:

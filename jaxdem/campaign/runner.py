@@ -13,6 +13,13 @@ raises is run once more; if it fails again its result says so, with the cause, a
 row stays in the table as failed. The client writes the manifest as tests end and shows
 a progress bar (tests done / tests planned so far; the total grows as the biaxial
 tests decide the plan).
+
+The biaxial tests go first (Dask priority 10 against 0): on a scheduler whose
+``distributed.scheduler.worker-saturation`` is finite (Dask's default, 1.1) they would not,
+because their task group counts as root-ish (many tasks on one dependency) and waits in
+the scheduler's queue while the gated tests, sent to the workers as soon as their gate
+ends, keep every worker busy. ``local_cluster`` turns that queue off; on another scheduler
+``run_campaign`` says so.
 """
 from __future__ import annotations
 
@@ -58,6 +65,26 @@ def worker_dtype() -> str:
     import jax.numpy as jnp
 
     return str(jnp.asarray(1.0).dtype)
+
+
+QUEUE_OFF = {"distributed.scheduler.worker-saturation": "inf"}
+
+
+def local_cluster(**kw):
+    """A dask LocalCluster whose scheduler does not hold back root-ish tasks (``QUEUE_OFF``),
+    so that the tasks' priorities decide their order."""
+    import dask
+    from dask.distributed import LocalCluster
+
+    with dask.config.set(QUEUE_OFF):
+        return LocalCluster(**kw)
+
+
+def scheduler_queues(client) -> bool:
+    """Whether the client's scheduler holds root-ish tasks back (a finite worker-saturation)."""
+    import math
+
+    return not math.isinf(client.run_on_scheduler(lambda dask_scheduler: dask_scheduler.WORKER_SATURATION))
 
 
 def check_workers(client) -> dict:
@@ -204,6 +231,30 @@ def _planned_after(result: dict, plan: Plan) -> int:
     return n - is_ucs_slot
 
 
+def submit_plan(client, plan: Plan, task, common: dict | None = None):
+    """Submit every slot of ``plan`` as a call of ``task(block, sigma3_index, step, ucs=...,
+    gate=..., **common)``: the UCS test (priority 20), each block's biaxial tests on it (10),
+    each gated test on its biaxial test (0). Returns (the UCS future, {future: slot})."""
+    common = common or {}
+    run = uuid.uuid4().hex[:8]  # task keys unique to this run on a shared cluster
+    u = ucs_spec(plan)
+    ucs = client.submit(task, INTACT, u.sigma3_index, 0, ucs=None, **common, priority=20, pure=False,
+                        key=f"ucs-{run}")
+    slots = {ucs: (INTACT, u.sigma3_index, 0)}
+    for b, block in enumerate(plan.blocks):
+        for i in range(len(plan.sigma3_fractions)):
+            gate = client.submit(task, block, i, BIAXIAL, ucs=ucs, **common, priority=10, pure=False,
+                                 key=f"biaxial-{b}-{i}-{run}")
+            slots[gate] = (block, i, BIAXIAL)
+            for k in range(plan.max_sigma2_steps):
+                if block == INTACT and k == 0 and i == u.sigma3_index:
+                    continue  # the UCS test itself
+                f = client.submit(task, block, i, k, ucs=ucs, gate=gate, **common, priority=0, pure=False,
+                                  key=f"test-{b}-{i}-{k}-{run}")
+                slots[f] = (block, i, k)
+    return ucs, slots
+
+
 def run_campaign(plan: Plan, params: MicroParams, out, client, params_source: str = "defaults",
                  progress: bool = True, retry_failed: bool = False, fail=None) -> CampaignResult:
     """Run (or resume) ``plan`` on the dask.distributed ``client``; results in folder ``out``.
@@ -215,25 +266,14 @@ def run_campaign(plan: Plan, params: MicroParams, out, client, params_source: st
 
     t0, started = time.perf_counter(), time.time()
     check_workers(client)
+    if scheduler_queues(client):
+        print("campaign: this scheduler queues root-ish tasks (distributed.scheduler.worker-saturation is finite): "
+              "gated tests may run before the remaining biaxial tests; set it to inf on the scheduler to keep the "
+              "plan's order (the results do not change)", file=sys.stderr)
     out = str(Path(out))
     Path(out, manifest.RESULTS).mkdir(parents=True, exist_ok=True)
     common = dict(plan=plan, params=params, out=out, retry_failed=retry_failed, fail=fail)
-    run = uuid.uuid4().hex[:8]  # task keys unique to this run on a shared cluster
-    u = ucs_spec(plan)
-    ucs = client.submit(campaign_test, INTACT, u.sigma3_index, 0, ucs=None, **common, priority=20, pure=False,
-                        key=f"ucs-{run}")
-    slots = {ucs: (INTACT, u.sigma3_index, 0)}
-    for b, block in enumerate(plan.blocks):
-        for i in range(len(plan.sigma3_fractions)):
-            gate = client.submit(campaign_test, block, i, BIAXIAL, ucs=ucs, **common, priority=10, pure=False,
-                                 key=f"biaxial-{b}-{i}-{run}")
-            slots[gate] = (block, i, BIAXIAL)
-            for k in range(plan.max_sigma2_steps):
-                if block == INTACT and k == 0 and i == u.sigma3_index:
-                    continue  # the UCS test itself
-                f = client.submit(campaign_test, block, i, k, ucs=ucs, gate=gate, **common, priority=0, pure=False,
-                                  key=f"test-{b}-{i}-{k}-{run}")
-                slots[f] = (block, i, k)
+    ucs, slots = submit_plan(client, plan, campaign_test, common)
     futures = list(slots)
     results, entries, resumed = [], {}, 0
     ucs_MPa = None
