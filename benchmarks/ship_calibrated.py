@@ -17,7 +17,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from jaxdem.params import dump_toml, load_toml, params_path
+from jaxdem.params import JOINT_FIELDS, dump_toml, load_toml, params_path
 
 REPO_PARAMS = Path(__file__).resolve().parents[1] / "jaxdem" / "data" / "params"
 
@@ -43,7 +43,7 @@ def main(argv=None) -> int:
               "anyway)", file=sys.stderr)
         return 2
     rock, joint = load_toml(rock_path), load_toml(joint_path)
-    joint_fields = {f.name: getattr(joint, f.name) for f in dataclasses.fields(joint) if f.name.startswith("joint_")}
+    joint_fields = {name: getattr(joint, name) for name in JOINT_FIELDS}
     params = dataclasses.replace(rock, **joint_fields)
     accepted = f"# shipped with tolerances unmet: {' '.join(a.accept_unmet.split())}\n" if unmet else ""
     text = (accepted + f"# [rock] from {rock_path.name} of the rock calibration:\n" + "\n".join(rock_head) + "\n"

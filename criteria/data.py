@@ -181,8 +181,8 @@ def _load_csv(path: str, required) -> StrengthData:
         # A campaign row that is not done, or whose test ended before its peak (its sigma_1 is
         # not a strength), is left out.
         def out(r):
-            return (("status" in index and r[index["status"]].strip() != "done")
-                    or ("peak_reached" in index and r[index["peak_reached"]].strip().lower() == "false"))
+            return not is_strength(r[index["status"]] if "status" in index else None,
+                                   r[index["peak_reached"]] if "peak_reached" in index else None)
         left_out = tuple(i for i, r in body if len(r) == len(header) and out(r))
         body = [(i, r) for i, r in body if i not in left_out]
     for i, r in body:
@@ -227,6 +227,13 @@ def _load_hdf5(path: str, required) -> StrengthData:
             if len(system) != n:
                 raise ValueError(f"{path}: column system: {len(system)} labels for {n} rows")
     return _from_columns(columns, system, path)
+
+
+def is_strength(status: str | None, peak_reached: str | None) -> bool:
+    """Whether a table row's sigma_1 is a strength to fit: its ``status`` (None: no such
+    column) is "done" and its ``peak_reached`` (None: no such column) is not "false"."""
+    return ((status is None or status.strip() == "done")
+            and (peak_reached is None or peak_reached.strip().lower() != "false"))
 
 
 def load(path: str | os.PathLike, intact: bool = False) -> StrengthData:

@@ -306,7 +306,8 @@ def crossval(data: cdata.StrengthData, criterion: str = "eq13", starts: int = 8,
 
 @dataclasses.dataclass(frozen=True)
 class TableInfo:
-    """What a campaign table holds and where it came from (manifest.json and result files beside it)."""
+    """What a campaign table holds and where it came from (manifest.json and result files beside it).
+    done_jointed, done_intact, systems: the rows the fits use (``cdata.is_strength``)."""
 
     path: str
     rows: int
@@ -344,7 +345,9 @@ def table_info(path: str | os.PathLike) -> TableInfo:
         raise ValueError(f"{path}: cannot read the table ({e})") from None
     status = Counter((r.get("status") or "done").strip() for r in rows)
     done = [r for r in rows if (r.get("status") or "done").strip() == "done"]
-    jointed_rows = [r for r in done if (r.get("system") or "").strip()]
+    # What the fits will use: rows whose sigma_1 is a strength (cdata.load's rule).
+    fitted = [r for r in done if cdata.is_strength(r.get("status"), r.get("peak_reached"))]
+    jointed_rows = [r for r in fitted if (r.get("system") or "").strip()]
     manifest = {}
     mpath = path.parent / "manifest.json"
     if mpath.is_file():
@@ -364,6 +367,6 @@ def table_info(path: str | os.PathLike) -> TableInfo:
                 particles.add(int(st["particles"]))
             if st.get("seed") is not None:
                 seeds.add(int(st["seed"]))
-    return TableInfo(str(path), len(rows), dict(status), len(jointed_rows), len(done) - len(jointed_rows),
+    return TableInfo(str(path), len(rows), dict(status), len(jointed_rows), len(fitted) - len(jointed_rows),
                      tuple(dict.fromkeys(r["system"].strip() for r in jointed_rows)), tuple(sorted(particles)),
                      tuple(sorted(seeds)), manifest.get("params"), manifest.get("code_version"), manifest.get("plan"))

@@ -208,3 +208,6 @@ def dump_toml(params: MicroParams) -> str:
             lines.append(f"{key} = {getattr(params, name) / factor!r}")
         lines.append("")
     return "\n".join(lines)
+
+
+JOINT_FIELDS = tuple(f.name for f in fields(MicroParams) if f.name.startswith("joint_"))  # the joint's micro-parameters

@@ -75,7 +75,7 @@ def shown_path(path) -> str:
         return str(path)
     p = Path(path).resolve()
     try:
-        return str(p.relative_to(Path(__file__).resolve().parents[1]))
+        return p.relative_to(Path(__file__).resolve().parents[1]).as_posix()
     except ValueError:
         return str(p)
 

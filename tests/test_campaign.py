@@ -363,13 +363,13 @@ def test_the_manifest_names_its_plan_and_parameters_so_that_another_checkout_rea
     from jaxdem.params import params_path
     from jaxdem.provenance import shown_path
 
-    assert shown_path(params_path("database-4000")) == os.path.join("jaxdem", "data", "params", "database-4000.toml")
+    assert shown_path(params_path("database-4000")) == "jaxdem/data/params/database-4000.toml"
     outside = tmp_path / "p.toml"
     outside.write_text("")
     assert shown_path(outside) == str(outside.resolve()) and shown_path("<defaults>") == "<defaults>"
     plan = dataclasses.replace(load_plan(None), particles=300)
     m = json.loads(manifest.write_manifest(tmp_path, plan, shown_path(params_path("database-4000")), {}).read_text())
-    assert m["plan"] == os.path.join("jaxdem", "campaign", "paper.toml")
+    assert m["plan"] == "jaxdem/campaign/paper.toml" and m["params_fingerprint"] is None
     assert (ROOT / m["params"]).is_file() and (ROOT / m["plan"]).is_file()
 
 
@@ -403,3 +403,29 @@ def test_every_biaxial_test_starts_before_any_gated_test():
     gated = [n for n, kind in enumerate(started) if kind == "gated"]
     assert started[0] == "ucs" and len(biaxial) == len(plan.blocks) * len(plan.sigma3_fractions) == 52
     assert len(started) == len(slots) and max(biaxial) < min(gated)
+
+
+def test_a_folder_of_other_micro_parameters_is_refused(tiny, tmp_path, capsys):
+    """The manifest records the parameters' fingerprint: the same folder with other
+    parameters (here the rock's friction; an intact-only check would miss a joint's) is
+    refused, one line, exit 2, before anything runs; its own parameters pass; a manifest
+    written before fingerprints is not checked."""
+    plan, d, r = tiny
+    out = tmp_path / "camp"
+    shutil.copytree(r.table.parent, out)
+    m = json.loads((out / manifest.MANIFEST).read_text())
+    assert m["params_fingerprint"] == manifest.params_fingerprint(MicroParams())
+    for section, line in (("rock", "friction = 0.61"), ("joint", "k_s_GPa_per_m = 29.0")):
+        other = tmp_path / f"{section}.toml"
+        other.write_text(f"[{section}]\n{line}\n")
+        for extra in (["--table-so-far"], ["--in-process", "--workers", "1"]):
+            args = ["campaign", str(d / "tiny.toml"), "--out", str(out), "--params", str(other), *extra]
+            assert jaxdem_main(args) == 2
+            err = capsys.readouterr().err.strip().splitlines()
+            assert len(err) == 1 and "records other micro-parameters" in err[0], err
+    assert jaxdem_main(["campaign", str(d / "tiny.toml"), "--out", str(out), "--table-so-far", "--json"]) == 0
+    capsys.readouterr()
+    del m["params_fingerprint"]
+    (out / manifest.MANIFEST).write_text(json.dumps(m))
+    assert jaxdem_main(["campaign", str(d / "tiny.toml"), "--out", str(out), "--params", str(other),
+                        "--table-so-far", "--json"]) == 0

@@ -221,6 +221,19 @@ def test_table_info_and_the_demo_on_the_committed_table(table_a, tmp_path, monke
     assert demo.committed_table(tmp_path / "absent.csv") is None
     only_intact = _write_csv(table_a, tmp_path / "intact.csv", status=["done"] * 2 + ["failed"] * (table_a.n - 2))
     assert demo.committed_table(only_intact) is None  # nothing to fit: the demo falls back to synthetic
+    # Done jointed rows whose tests ended before their peak are no strengths: nothing to fit either
+    # (the database's state when its first jointed test hit the strain limit).
+    no_peak = tmp_path / "no_peak.csv"
+    with open(_write_csv(table_a, tmp_path / "np.csv"), newline="") as fh:
+        rows = list(csv.reader(fh))
+    rows[0].append("peak_reached")
+    for r in rows[1:]:
+        r.append("true" if r[rows[0].index("system")] == "" else "false")
+    with open(no_peak, "w", newline="") as fh:
+        csv.writer(fh).writerows(rows)
+    info_np = database.table_info(no_peak)
+    assert (info_np.done_jointed, info_np.done_intact, info_np.systems) == (0, 2, ())
+    assert demo.committed_table(no_peak) is None
     # The demo fits the committed table (here: this one) and says which, with its provenance.
     monkeypatch.setattr(database, "COMMITTED_TABLE", folder / "database.csv")
     lines = []

@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 from jaxdem.lab.options import positive_int
-from jaxdem.provenance import dumps, shown_path
+from jaxdem.provenance import dumps
 
 # Measured on this project's shared 2-core machine (docs/database.md, "Workers and threads").
 DEFAULT_WORKERS = 2
@@ -70,9 +70,12 @@ def run(args) -> int:
     if args.particles is not None:
         plan = dataclasses.replace(plan, particles=args.particles)
     params = load_toml(args.params) if args.params else MicroParams()
-    params_source = shown_path(params_path(args.params)) if args.params else "defaults (the paper's micro-parameters)"
+    params_source = str(params_path(args.params)) if args.params else "defaults (the paper's micro-parameters)"
     if args.table_so_far:
         return table_so_far(plan, params, args.out, args.json)
+    from jaxdem.campaign import manifest
+
+    manifest.check_folder(args.out, params)  # before any cluster starts
     xla_cache(args.out)
     if args.scheduler:
         try:
@@ -118,6 +121,7 @@ def table_so_far(plan, params, out, as_json: bool) -> int:
 
     if not (Path(out) / manifest.RESULTS).is_dir():
         raise ValueError(f"--out {out}: no campaign results there (run the campaign first)")
+    manifest.check_folder(out, params)
     results = results_so_far(plan, params, out)
     if results[0]["status"] == "pending" and any((Path(out) / manifest.RESULTS).glob("*.json")):
         raise ValueError(f"--out {out}: none of its results is this plan's UCS test at these parameters and "

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from jaxdem import __version__
 from jaxdem.campaign.plan import INTACT, Plan
-from jaxdem.params import MicroParams
+from jaxdem.params import JOINT_FIELDS, MicroParams
 from jaxdem.provenance import run_key, shown_path, write_json_atomic
 
 RESULTS = "results"
@@ -55,7 +55,7 @@ def settings(spec: TestSpec, plan: Plan, params: MicroParams) -> dict:
     a campaign that changes its joint keeps its intact block."""
     micro = params.as_settings()
     if spec.block == INTACT:
-        micro = {k: v for k, v in micro.items() if not k.startswith("joint_")}
+        micro = {k: v for k, v in micro.items() if k not in JOINT_FIELDS}
     out = {
         "test": spec.kind, "sigma3_MPa": spec.sigma3_MPa, "sigma2_MPa": spec.sigma2_MPa,
         "joints": spec.block, "joint_spacing_m": plan.joint_spacing_m if spec.block != INTACT else None,
@@ -94,10 +94,29 @@ def write_result(out, result: dict) -> Path:
     return path
 
 
-def write_manifest(out, plan: Plan, params_source: str, entries: dict) -> Path:
-    """``manifest.json``: the plan's source, the parameters' source, the code version and
-    {key: entry} for every test decided so far."""
+def params_fingerprint(params: MicroParams) -> str:
+    """The micro-parameters' hash (``run_key`` of every field a result's key holds)."""
+    return run_key({"params": params.as_settings()}, version="")  # the same parameters under any code version
+
+
+def check_folder(out, params: MicroParams) -> None:
+    """Refuse (ValueError, one line) a campaign folder whose manifest records other
+    micro-parameters: its results and the new ones would share one table and one manifest.
+    A manifest without a fingerprint (written before there was one) is not checked."""
+    try:
+        recorded = json.loads((Path(out) / MANIFEST).read_text()).get("params_fingerprint")
+    except (FileNotFoundError, json.JSONDecodeError):
+        return
+    if recorded is not None and recorded != params_fingerprint(params):
+        raise ValueError(f"--out {out}: its manifest.json records other micro-parameters (fingerprint {recorded}, "
+                         f"these {params_fingerprint(params)}): give that campaign's --params, or another --out")
+
+
+def write_manifest(out, plan: Plan, params_source: str, entries: dict, params: MicroParams | None = None) -> Path:
+    """``manifest.json``: the plan's source, the parameters' source (both as ``shown_path``)
+    and fingerprint, the code version and {key: entry} for every test decided so far."""
     path = Path(out) / MANIFEST
-    write_json_atomic(path, {"plan": shown_path(plan.source), "params": params_source, "code_version": __version__,
+    write_json_atomic(path, {"plan": shown_path(plan.source), "params": shown_path(params_source),
+                             "params_fingerprint": None if params is None else params_fingerprint(params), "code_version": __version__,
                              "tests": dict(sorted(entries.items()))})
     return path

@@ -162,7 +162,7 @@ def campaign_test(block: str, sigma3_index: int, step: int, plan: Plan, params: 
     key = manifest.key(spec, plan, params)
     old = manifest.read_result(out, key)
     if old is not None and (old["status"] == "done" or not retry_failed):
-        return old
+        return {**old, "read_from_file": True}  # ended in an earlier run (the flag is not written)
     if not run:
         return {"status": "pending", "block": block, "sigma3_index": sigma3_index, "step": step,
                 "label": spec.label}
@@ -264,7 +264,8 @@ def run_campaign(plan: Plan, params: MicroParams, out, client, params_source: st
 
     from jaxdem.campaign import table
 
-    t0, started = time.perf_counter(), time.time()
+    t0 = time.perf_counter()
+    manifest.check_folder(out, params)
     check_workers(client)
     if scheduler_queues(client):
         print("campaign: this scheduler queues root-ish tasks (distributed.scheduler.worker-saturation is finite): "
@@ -296,8 +297,8 @@ def run_campaign(plan: Plan, params: MicroParams, out, client, params_source: st
         if "key" in r:
             entries[r["key"]] = {"status": r["status"], "label": r["label"], "result": str(
                 manifest.result_path(out, r["key"]).relative_to(out)), "cause": r["cause"], "spec": r["spec"]}
-            manifest.write_manifest(out, plan, params_source, entries)
-            if manifest.result_path(out, r["key"]).stat().st_mtime < started:
+            manifest.write_manifest(out, plan, params_source, entries, params)
+            if r.get("read_from_file"):
                 resumed += 1
                 if not bar.disable:  # a disabled bar has no counters
                     bar.initial += 1
