@@ -169,8 +169,15 @@ def _figures(a) -> int:
 def _fit(a, intact_fit: bool) -> int:
     if a.criterion == "all":
         return _fit_all(a)
+    from criteria import database
+
     a.method = a.method or ("gd" if intact_fit else "both")
     data = cdata.load(a.data, intact=intact_fit)
+    intact_rows = 0
+    if not intact_fit and data.system and any(s == "" for s in data.system):
+        # A campaign table: its intact rows (F = 0) say nothing of a rock mass criterion (as --criterion all).
+        jointed = database.jointed(data)
+        intact_rows, data = data.n - jointed.n, jointed
     c = (intact.CRITERIA if intact_fit else rockmass.CRITERIA)[a.criterion]
     # Grid sizes: implicit intact criteria cost ~100 evaluations per point, so their grids are smaller.
     points, refine = (40_000, 3) if intact_fit else (1_000_000, 2)
@@ -184,6 +191,9 @@ def _fit(a, intact_fit: bool) -> int:
         if not math.isfinite(r.r2):
             raise ValueError(f"{a.data}: the {k} fit of {c.name} has R^2 = {r.r2} (undefined): the data cannot "
                              f"be fitted (no spread in sigma1_MPa, or values that overflow)")
+    ok, why = True, ""
+    if not intact_fit:  # the rule of --criterion all: a limiting form or a flat direction is said
+        ok, why, _ = database.determined(c, (out.get("gd") or out["grid"]).theta, data)
     if a.json:
         obj = {k: v.to_json() for k, v in out.items()}
         if len(out) == 2:
@@ -192,9 +202,14 @@ def _fit(a, intact_fit: bool) -> int:
             obj = next(iter(obj.values()))
         if data.left_out:
             obj["left_out_rows"] = list(data.left_out)
+        if not intact_fit:
+            obj["determined"], obj["reason"], obj["intact_rows_left_out"] = ok, why or None, intact_rows
         print(dumps(obj))
         return 0
-    print(f"{c.name} fitted to {data.n} tests from {a.data}" + _left_out_note(data))
+    print(f"{c.name} fitted to {data.n} tests from {a.data}" + _left_out_note(data)
+          + (f" ({intact_rows} intact rows left out: F = 0)" if intact_rows else ""))
+    if not ok:
+        print(f"  NOT DETERMINED by these data: {why}")
     for k, r in out.items():
         ps = ", ".join(f"{n} = {x:.5g} +/- {s:.2g}" for (n, x), s in zip(r.params.items(), r.stderr_params.values()))
         print(f"  {k:4s}: {ps}")

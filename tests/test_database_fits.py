@@ -112,7 +112,7 @@ def test_undetermined_sigma3_branch_is_flagged_without_coefficients():
     assert few.gd is None and "too few" in few.reason
 
 
-def test_a_fit_at_the_criterions_limiting_form_is_not_determined():
+def test_a_fit_at_the_criterions_limiting_form_is_not_determined(tmp_path, capsys):
     # One system with S_r = 0.9 at every stress: the least squares ask for Eq. 13 with p -> 0 or
     # q -> inf (S_r = exp(-lambda (F22 + F33)), the other without effect) and Eq. 14 with b -> 0.
     b = _table(*B_PLAN, intact_rows=False)
@@ -127,6 +127,21 @@ def test_a_fit_at_the_criterions_limiting_form_is_not_determined():
         assert f.gd.r2 > 1 - 1e-9  # the limiting form fits S_r = 0.9 exactly: a fit, not a failure
     # The same rows with Eq. 13's own stress dependence are determined (the bound test is not always on).
     assert database.fit_all(one, ["eq13"])["eq13"].determined
+    # `criteria fit TABLE --criterion eq14` (one criterion) follows the same rules: a campaign
+    # table's intact rows left out, the limiting form said; Eq. 13's own data are determined.
+    with_intact = _table(*B_PLAN)
+    keep = np.array([s in ("", SYSTEMS[0]) for s in with_intact.system])
+    rows = with_intact.take(keep)
+    is_j = np.array([s != "" for s in rows.system])
+    s1 = np.where(is_j, 0.9 * np.asarray(rows.sigma_I), np.asarray(rows.sigma1))
+    flat_t = cdata.make(s1, rows.sigma2, rows.sigma3, rows.sigma_I, SC, rows.F11, rows.F22, rows.F33,
+                        system=rows.system, source="flat")
+    for d, name, want in ((flat_t, "flat.csv", False), (rows, "eq13.csv", True)):
+        path = _write_csv(d, tmp_path / name)
+        assert cli.main(["fit", path, "--criterion", "eq14", "--method", "gd", "--json"]) == 0
+        got = json.loads(capsys.readouterr().out)
+        assert got["n"] == int(is_j.sum()) and got["intact_rows_left_out"] == 2 and got["determined"] is want, got
+        assert (got["reason"] is None) == want and (want or "limiting form" in got["reason"])
 
 
 def test_crossval_noise_free_recovers_the_truth_in_every_fold(table_a):
