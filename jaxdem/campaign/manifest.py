@@ -26,6 +26,7 @@ RESULTS = "results"
 HISTORIES = "histories"
 MANIFEST = "manifest.json"
 DROP_TO = 0.8  # the compression tests' default end of test (compression.run's drop_to)
+BIAXIAL = -1   # TestSpec.step of a biaxial test
 
 
 @dataclasses.dataclass(frozen=True)

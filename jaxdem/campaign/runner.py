@@ -34,12 +34,11 @@ import numpy as np
 from criteria.plan import sigma2_values
 from jaxdem import __version__
 from jaxdem.campaign import manifest
-from jaxdem.campaign.manifest import TestSpec
+from jaxdem.campaign.manifest import BIAXIAL, TestSpec
 from jaxdem.campaign.plan import INTACT, Plan
 from jaxdem.params import MicroParams
 from jaxdem.provenance import canonical
 
-BIAXIAL = -1   # TestSpec.step of a biaxial test
 UCS_INDEX = -1  # TestSpec.sigma3_index of the UCS test when 0 is not among the plan's fractions
 
 

@@ -28,6 +28,7 @@ import numpy as np
 from criteria.data import COLUMNS
 from criteria.plan import sigma2_values
 from jaxdem.campaign import manifest
+from jaxdem.campaign.manifest import BIAXIAL
 from jaxdem.campaign.plan import INTACT, Plan
 from jaxdem.provenance import write_text_atomic
 
@@ -35,7 +36,6 @@ TABLE = "database.csv"
 TABLE_SO_FAR = "database_so_far.csv"  # the ended tests of a campaign still running (``--table-so-far``)
 EXTRA = ("system", "test", "status", "sigma_I_source", "peak_reached", "end_reason", "result_file", "key", "cause")
 HEADER = COLUMNS + EXTRA
-BIAXIAL = -1
 LADE_STARTS = 4
 
 
