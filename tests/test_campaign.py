@@ -194,9 +194,16 @@ def test_the_table_round_trips_into_criteria(tiny, capsys):
     for col, field in zip(cdata.COLUMNS, ("sigma1", "sigma2", "sigma3", "sigma_I", "sigma_c", "F11", "F22", "F33")):
         scale = 1e6 if col.endswith("_MPa") else 1.0
         np.testing.assert_allclose(np.asarray(getattr(data, field)) / scale, [float(w[col]) for w in rows], rtol=1e-15)
-    assert criteria_main(["fit", str(r.table), "--criterion", "eq14", "--method", "gd", "--starts", "2", "--json"]) == 0
+    # The fits take the jointed rows (intact ones have F = 0): 2 here, too few for any criterion,
+    # which `fit --criterion all` says per criterion and one criterion's fit refuses in one line.
+    jointed = sum(w["system"] != "" for w in rows)
+    assert criteria_main(["fit", str(r.table), "--criterion", "all", "--json"]) == 0
     fitted = json.loads(capsys.readouterr().out)
-    assert fitted["n"] == len(rows) and np.isfinite(fitted["r2"])
+    assert fitted["n_jointed"] == jointed == 2 and all(f["n"] == jointed for f in fitted["fits"].values())
+    assert all(not f["determined"] and "too few" in f["reason"] for f in fitted["fits"].values())
+    assert criteria_main(["fit", str(r.table), "--criterion", "eq14", "--method", "gd", "--json"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "2 tests are too few to fit 2 coefficients of eq14" in err[0]
 
 
 def test_resume_after_sigkill_loses_and_duplicates_nothing(tiny, client, cube_cache_cwd):
