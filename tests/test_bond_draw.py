@@ -137,7 +137,9 @@ def test_results_keyed_before_the_cohesion_ratio_keep_their_keys():
     the parameter records of results committed before it existed are reproduced exactly,
     and another ratio gives another record."""
     root = Path(__file__).parents[1] / "benchmarks" / "results" / "resolution" / "ks29_N1000" / "results"
-    stored = json.loads(next(iter(sorted(root.glob("*.json")))).read_text())["settings"]["params"]
+    # A jointed test's record (an intact test's leaves out the joint's fields, manifest.settings).
+    records = [json.loads(f.read_text())["settings"] for f in sorted(root.glob("*.json"))]
+    stored = next(r["params"] for r in records if r["joints"])
     assert "bond_cohesion_ratio" not in stored
     p = MicroParams(**stored)
     assert p.as_settings() == stored
