@@ -23,6 +23,7 @@ import dataclasses
 import json
 import math
 import os
+import types
 from collections import Counter
 from pathlib import Path
 from typing import Any, Sequence
@@ -66,15 +67,19 @@ def jointed(data: cdata.StrengthData) -> cdata.StrengthData:
     return data.take(mask).replace(left_out=data.left_out)
 
 
+LOOSE = 100.0  # standard error / max(|value|, box span) above which a coefficient counts as not determined
+
+
 def determined(criterion, theta, data, keep=None) -> tuple[bool, str, float]:
     """Whether ``data`` determine the coefficients at theta: (ok, reason, condition number).
 
     keep: a mask of the rows that count (others are neutral rows); n is their number.
     Not determined: n <= m + 1; a limiting form (a coefficient at one of its hard bounds, to
     1e-6 of its box, or one whose effect over its value and box is below 1e-9 of the
-    predictions); or a flat direction, where the condition number of the
-    column-scaled Jacobian exceeds ``fit.FLAT_CONDITION``; the reason names the coefficients
-    of the flattest direction."""
+    predictions); a flat direction, where the condition number of the column-scaled
+    Jacobian exceeds ``fit.FLAT_CONDITION`` (the reason names the coefficients of the
+    flattest direction); or a near-flat one, a standard error above ``LOOSE`` x the larger
+    of the coefficient and its box."""
     m = criterion.m
     pred, J = fit._jacobian_fn(criterion)(np.asarray(theta, dtype=float), data)
     pred, J = np.asarray(pred), np.asarray(J)
@@ -105,6 +110,14 @@ def determined(criterion, theta, data, keep=None) -> tuple[bool, str, float]:
         flat = [nm for nm, x in zip(names, v) if x > 0.2 * v.max()]
         return False, (f"{', '.join(flat)} not determined by these data (a flat direction: condition number "
                        f"{cond:.1e} of the scaled Jacobian)"), cond
+    # A near-flat direction short of that: the data cannot place a coefficient within LOOSE x
+    # its plausible range (Eq. 13 run off to lambda, p -> inf, where only lambda / p counts).
+    sigma1 = np.asarray(data.sigma1) if keep is None else np.asarray(data.sigma1)[np.asarray(keep)]
+    se = fit._standard_errors(pred, J, types.SimpleNamespace(sigma1=sigma1))[0]
+    loose = [nm for nm, e, t, span in zip(names, se, theta, high - low) if not e < LOOSE * max(abs(t), span)]
+    if loose:
+        return False, (f"{', '.join(loose)} not determined by these data (standard error above {LOOSE:g} x the "
+                       f"larger of the value and its box: a near-flat direction)"), cond
     return True, "", cond
 
 

@@ -292,3 +292,15 @@ def test_bad_input_one_line_exit_2(table_a, tmp_path, capsys):
     r = subprocess.run([sys.executable, "-m", "criteria", "crossval", str(missing)], capture_output=True, text=True)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "Traceback" not in r.stderr
     assert f"{missing}: missing column sigma_I_MPa" in r.stderr
+
+
+def test_a_near_flat_direction_is_not_determined():
+    # The resolution study's 2,000-particle table (9 jointed tests at one sigma_3): Eq. 13 runs off
+    # to lambda, p -> inf (lambda = 127 +- 2.4e7, p = 504 +- 9.6e7: only lambda / p counts), short of
+    # the 1e10 condition number; Eq. 14 on the same rows is determined.
+    table = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "resolution" / "ks29_N2000" / "database.csv"
+    fits = database.fit_all(cdata.load(table), ["eq13", "eq14"])
+    f13 = fits["eq13"]
+    assert not f13.determined and f13.condition < fit.FLAT_CONDITION
+    assert "lambda, p not determined" in f13.reason and "standard error above 100" in f13.reason
+    assert fits["eq14"].determined, fits["eq14"].reason
