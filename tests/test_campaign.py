@@ -436,3 +436,15 @@ def test_a_folder_of_other_micro_parameters_is_refused(tiny, tmp_path, capsys):
     (out / manifest.MANIFEST).write_text(json.dumps(m))
     assert jaxdem_main(["campaign", str(d / "tiny.toml"), "--out", str(out), "--params", str(other),
                         "--table-so-far", "--json"]) == 0
+
+
+def test_a_rerun_that_reads_every_result_shows_no_rate(tiny, client, capsys, tmp_path):
+    """Every test read from the earlier run's files: all counted as read, none in the
+    progress bar's rate (tqdm shows '?' where a rate of file reads would have been)."""
+    plan, _, r = tiny
+    out = tmp_path / "again"
+    shutil.copytree(r.table.parent / manifest.RESULTS, out / manifest.RESULTS)
+    again = run_campaign(plan, MicroParams(), out, client, progress=True)
+    bar = capsys.readouterr().err.replace("\r", "\n").strip().splitlines()[-1]
+    assert again.resumed == len(_rows(r.table)) and again.table.read_text() == r.table.read_text()
+    assert f"{again.resumed}/{again.resumed}" in bar and "?test/s" in bar, bar
