@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdem import _host as host
 from jaxdem import joints, neighbours
 from jaxdem import walls as walls_mod
 from jaxdem.laws import linear_contact, parallel_bond, smooth_joint
@@ -34,7 +35,7 @@ def init_state(
     bonded pairs, if ``bonds.contact`` is None) and fits the walls' candidate capacity
     (``walls.fit_capacity``)."""
     dtype = particles.pos.dtype
-    rmin = float(jnp.min(particles.radius))
+    rmin = float(np.min(np.asarray(particles.radius)))
     skin = 0.2 * rmin if skin is None else float(skin)
     if not skin > 0:
         raise ValueError(f"neighbour skin must be positive, got {skin} m")
@@ -42,9 +43,9 @@ def init_state(
     lo = walls.position[0::2]
     hi = walls.position[1::2]
     if bonds is None:
-        empty = jnp.zeros((0,), jnp.int32)
+        empty = host.zeros((0,), np.int32)
         bonds = Bonds(i=empty, j=empty, history=parallel_bond.init_history(
-            0, dtype, jnp.zeros((0,), dtype), jnp.zeros((0,), dtype)))
+            0, dtype, np.zeros((0,), dtype), np.zeros((0,), dtype)))
     if bonds.contact is None:
         bonds = bonds.replace(contact=linear_contact.init_history(bonds.i.shape[0], dtype))
     nl = neighbours.allocate(particles.pos, particles.radius, skin, lo, hi, capacity_factor=capacity_factor,
@@ -52,7 +53,7 @@ def init_state(
     return SimState(
         particles=particles, walls=walls, nlist=nl,
         contacts=linear_contact.init_history(nl.i.shape[0], dtype),
-        bonds=bonds, step=jnp.zeros((), jnp.int32), time=jnp.zeros((), dtype),
+        bonds=bonds, step=host.zeros((), np.int32), time=host.zeros((), dtype),
     )
 
 
@@ -67,16 +68,22 @@ def with_bonds(state: SimState, bonds: Bonds, capacity_factor: float = 1.5) -> S
     valid = np.asarray(nl.valid)
     src = np.concatenate([key(nl.i, nl.j)[valid], key(b.i, b.j)])
     order = np.argsort(src, kind="stable")
-    src_hist = jax.tree_util.tree_map(lambda a, c: jnp.concatenate([a[valid], c])[order], state.contacts, b.contact)
-    src = jnp.asarray(src[order])
+    src_hist = jax.tree_util.tree_map(lambda a, c: np.concatenate([np.asarray(a)[valid], np.asarray(c)])[order],
+                                      state.contacts, b.contact)
+    src = src[order]
     if bonds.i.shape[0] and not np.all(np.asarray(bonds.i) < np.asarray(bonds.j)):
         raise ValueError("with_bonds: bonded pairs must have i < j")
     new_nl = neighbours.allocate(p.pos, p.radius, float(nl.skin), state.walls.position[0::2],
                                  state.walls.position[1::2], capacity_factor=capacity_factor,
                                  exclude=(np.asarray(bonds.i), np.asarray(bonds.j)))
-    bk = jnp.asarray(key(bonds.i, bonds.j))
-    bonds = bonds.replace(contact=neighbours.history_by_key(src, src_hist, bk, jnp.ones(bk.shape, bool)))
-    contacts = neighbours.history_by_key(src, src_hist, neighbours.pair_keys(new_nl), new_nl.valid)
+    # Looked up in numpy: the same rows as the jitted lookup, no compilation per scene size.
+    on_host = lambda want, want_valid: jax.tree_util.tree_map(
+        jnp.asarray, neighbours.history_by_key(src, src_hist, want, want_valid, np))
+    bk = key(bonds.i, bonds.j)
+    bonds = bonds.replace(contact=on_host(bk, np.ones(bk.shape, bool)))
+    new_valid = np.asarray(new_nl.valid)
+    new_keys = np.where(new_valid, key(new_nl.i, new_nl.j), neighbours.pad_key(n))
+    contacts = on_host(new_keys, new_valid)
     return state.replace(nlist=new_nl, contacts=contacts, bonds=bonds)
 
 
@@ -93,17 +100,18 @@ def install_joints(state: SimState, planes: tuple[jax.Array, jax.Array],
     normals, points = planes
     p = state.particles
     dtype = p.pos.dtype
-    normals = jnp.asarray(normals, dtype)
-    s = joints.sides(p.pos, (normals, jnp.asarray(points, dtype)))
+    normals = jnp.asarray(np.asarray(normals, dtype))
+    s = joints.sides(p.pos, (normals, jnp.asarray(np.asarray(points, dtype))))
     b = state.bonds
     keep = np.asarray(joints.pair_joint(b.i, b.j, s)) < 0
     removed = int((~keep).sum())
     if removed:
-        idx = jnp.asarray(np.flatnonzero(keep))
+        idx = np.flatnonzero(keep)
         # The freed pairs join the neighbour list (it excludes bonded pairs only).
-        state = with_bonds(state, jax.tree_util.tree_map(lambda a: a[idx], b))
+        state = with_bonds(state, jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a)[idx]), b))
     nl = state.nlist
-    normal = joints.pair_normal(jnp.where(nl.valid, joints.pair_joint(nl.i, nl.j, s), -1), normals)
+    on_joint = np.where(np.asarray(nl.valid), np.asarray(joints.pair_joint(nl.i, nl.j, s)), -1).astype(np.int32)
+    normal = joints.pair_normal(jnp.asarray(on_joint), normals)
     inserted = joints.Joints(normals=normals, sides=s, checking=bool(checking),
                              history=smooth_joint.init_history(nl.i.shape[0], dtype, normal))
     return state.replace(joints=inserted), removed

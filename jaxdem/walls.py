@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdem import _host as host
 from jaxdem._pytree import pytree_dataclass, static_field
 from jaxdem import neighbours
 from jaxdem.geometry import PairGeometry
@@ -96,16 +97,16 @@ def box_walls(lo, hi, dtype=jnp.float64, gain: float = 0.5, max_speed: float = 1
         raise ValueError(f"servo gain must be in (0, 1), got {gain}")
     if not 0 <= integral_gain < 1:
         raise ValueError(f"servo integral gain must be in [0, 1), got {integral_gain}")
-    pos = jnp.asarray(np.stack([lo, hi], axis=1).reshape(6), dtype)
-    z = jnp.zeros(6, dtype)
+    pos = jnp.asarray(np.stack([lo, hi], axis=1).reshape(6).astype(dtype))
+    z = host.zeros(6, dtype)
     return Walls(
-        position=pos, initial=pos, velocity=z, active=jnp.ones(6, bool), servo=jnp.zeros(6, bool),
-        target_stress=z, follow=jnp.full(6, -1, jnp.int32), gain=jnp.asarray(gain, dtype),
-        max_speed=jnp.asarray(max_speed, dtype),
-        integral_gain=jnp.asarray(integral_gain, dtype), servo_integral=z,
-        force=z, stiffness=z, overflow=jnp.zeros((), bool),
-        near=jnp.full((int(capacity),), PAD, jnp.int32), near_at=jnp.full(6, jnp.inf, dtype),
-        near_active=jnp.ones(6, bool), shear=jnp.zeros((int(capacity), 3), dtype), capacity=int(capacity),
+        position=pos, initial=pos, velocity=z, active=host.ones(6, bool), servo=host.zeros(6, bool),
+        target_stress=z, follow=host.full(6, -1, np.int32), gain=jnp.asarray(np.asarray(gain, dtype)),
+        max_speed=jnp.asarray(np.asarray(max_speed, dtype)),
+        integral_gain=jnp.asarray(np.asarray(integral_gain, dtype)), servo_integral=z,
+        force=z, stiffness=z, overflow=host.zeros((), bool),
+        near=host.full((int(capacity),), PAD, np.int32), near_at=host.full(6, np.inf, dtype),
+        near_active=host.ones(6, bool), shear=host.zeros((int(capacity), 3), dtype), capacity=int(capacity),
     )
 
 
@@ -132,12 +133,13 @@ def strains(w: Walls) -> jnp.ndarray:
     return (l0 - lengths(w)) / l0
 
 
-def _close(p: Particles, w: Walls, margin) -> jnp.ndarray:
-    """(6, N) bool: sphere within ``margin`` m of an active wall."""
-    axis = jnp.asarray(AXIS)
-    inward = jnp.asarray(INWARD, p.pos.dtype)
-    gap = inward[:, None] * (p.pos[:, axis].T - w.position[:, None]) - p.radius[None, :]
-    return (gap < margin) & w.active[:, None]
+def _close(p: Particles, w: Walls, margin, xp=jnp) -> jnp.ndarray:
+    """(6, N) bool: sphere within ``margin`` m of an active wall (``xp=numpy``: on the host)."""
+    pos, radius, position, active = (xp.asarray(a) for a in (p.pos, p.radius, w.position, w.active))
+    axis = xp.asarray(AXIS)
+    inward = xp.asarray(INWARD, pos.dtype)
+    gap = inward[:, None] * (pos[:, axis].T - position[:, None]) - radius[None, :]
+    return (gap < margin) & active[:, None]
 
 
 def _select(p: Particles, w: Walls, margin) -> tuple[jnp.ndarray, jnp.ndarray]:
@@ -176,10 +178,10 @@ def fit_capacity(w: Walls, p: Particles, skin: float, factor: float = 1.5) -> Wa
         raise ValueError(f"walls.fit_capacity: skin must be > 0 m, got {skin!r}")
     if not factor >= 1:
         raise ValueError(f"walls.fit_capacity: factor must be >= 1, got {factor!r}")
-    count = int(jnp.sum(_close(p, w, 1.5 * float(skin))))
+    count = int(np.sum(_close(p, w, 1.5 * float(skin), np)))
     fitted = neighbours.vector_multiple(max(64, int(np.ceil(factor * count))))
     if fitted <= w.capacity <= 2 * fitted:
-        return w.replace(near_at=jnp.full(6, jnp.inf, w.near_at.dtype))
+        return w.replace(near_at=host.full(6, np.inf, w.near_at.dtype))
     return with_capacity(w, fitted)
 
 
@@ -272,11 +274,13 @@ def with_capacity(w: Walls, capacity: int) -> Walls:
         raise ValueError(f"walls.with_capacity: capacity must be a positive integer, got {capacity!r}")
     c = neighbours.vector_multiple(capacity)
     k = min(c, w.capacity)
-    near = jnp.full((c,), PAD, jnp.int32).at[:k].set(w.near[:k])
-    shear = jnp.zeros((c, 3), w.shear.dtype).at[:k].set(w.shear[:k])
+    near = np.full((c,), PAD, np.int32)
+    near[:k] = np.asarray(w.near)[:k]
+    shear = np.zeros((c, 3), w.shear.dtype)
+    shear[:k] = np.asarray(w.shear)[:k]
     return Walls(**{**{f: getattr(w, f) for f in w.__dataclass_fields__}, "capacity": c,
-                    "overflow": jnp.zeros((), bool), "near": near, "shear": shear,
-                    "near_at": jnp.full(6, jnp.inf, w.near_at.dtype)})
+                    "overflow": host.zeros((), bool), "near": jnp.asarray(near), "shear": jnp.asarray(shear),
+                    "near_at": host.full(6, np.inf, w.near_at.dtype)})
 
 
 def reaction(geom: PairGeometry, force_on_sphere: jnp.ndarray, n: int) -> jnp.ndarray:

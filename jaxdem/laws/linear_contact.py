@@ -13,7 +13,9 @@ or not valid, so a contact that opens forgets its shear.
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
+from jaxdem import _host as host
 from jaxdem._pytree import pytree_dataclass
 from jaxdem.geometry import PairGeometry, frame_rotation, materialize, safe_norm
 from jaxdem.laws.base import PairForces, PairStiffness, check_fields, rotate_shear
@@ -52,7 +54,7 @@ def check_params(params: Params, where: str = "linear contact Params") -> Params
 
 def init_history(n_pairs: int, dtype=jnp.float64) -> History:
     """Zero shear history for ``n_pairs`` slots."""
-    return History(shear=jnp.zeros((n_pairs, 3), dtype))
+    return History(shear=host.zeros((n_pairs, 3), dtype))
 
 
 def _normal_stiffness(geom: PairGeometry, params: Params, touching: jnp.ndarray) -> jnp.ndarray:

@@ -54,7 +54,9 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from jaxdem import _host as host
 from jaxdem._pytree import pytree_dataclass
 from jaxdem.geometry import PairGeometry, frame_rotation, safe_norm
 from jaxdem.laws.base import PairForces, PairStiffness, check_fields, rotate_shear
@@ -124,12 +126,12 @@ def check_params(params: Params, where: str = "parallel bond Params") -> Params:
 
 
 def _per_bond(value, n: int, dtype, name: str) -> jnp.ndarray:
-    arr = jnp.asarray(value, dtype)
+    arr = np.asarray(value, dtype)
     if arr.ndim == 0:
-        arr = jnp.full((n,), arr, dtype)
+        arr = np.full((n,), arr, dtype)
     if arr.shape != (n,):
         raise ValueError(f"parallel bond init_history: {name} has shape {arr.shape}, expected () or ({n},)")
-    return arr
+    return jnp.asarray(arr)
 
 
 def init_history(n_bonds: int, dtype=jnp.float64, tensile_strength=None, cohesion=None) -> History:
@@ -140,16 +142,16 @@ def init_history(n_bonds: int, dtype=jnp.float64, tensile_strength=None, cohesio
     if tensile_strength is None or cohesion is None:
         raise ValueError("parallel bond init_history: tensile_strength and cohesion (Pa) are required")
     return History(
-        normal_force=jnp.zeros((n_bonds,), dtype),
-        shear_force=jnp.zeros((n_bonds, 3), dtype),
-        twist_moment=jnp.zeros((n_bonds,), dtype),
-        bending_moment=jnp.zeros((n_bonds, 3), dtype),
-        intact=jnp.ones((n_bonds,), dtype),
+        normal_force=host.zeros((n_bonds,), dtype),
+        shear_force=host.zeros((n_bonds, 3), dtype),
+        twist_moment=host.zeros((n_bonds,), dtype),
+        bending_moment=host.zeros((n_bonds, 3), dtype),
+        intact=host.ones((n_bonds,), dtype),
         tensile_strength=_per_bond(tensile_strength, n_bonds, dtype, "tensile_strength"),
         cohesion=_per_bond(cohesion, n_bonds, dtype, "cohesion"),
-        break_step=jnp.full((n_bonds,), -1, jnp.int32),
-        break_mode=jnp.zeros((n_bonds,), jnp.int8),
-        break_position=jnp.zeros((n_bonds, 3), dtype),
+        break_step=host.full((n_bonds,), -1, np.int32),
+        break_mode=host.zeros((n_bonds,), np.int8),
+        break_position=host.zeros((n_bonds, 3), dtype),
     )
 
 

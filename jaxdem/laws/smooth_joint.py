@@ -56,7 +56,9 @@ plus |F_s|^2 / (2 k_s A).
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
+from jaxdem import _host as host
 from jaxdem._pytree import pytree_dataclass
 from jaxdem.geometry import PairGeometry, safe_norm
 from jaxdem.laws.base import PairForces, PairStiffness, check_fields
@@ -132,11 +134,11 @@ def check_params(params: Params, where: str = "smooth joint Params") -> Params:
 def init_history(n_pairs: int, dtype=jnp.float64, normal=None) -> History:
     """Unloaded history for ``n_pairs`` slots; ``normal`` (n_pairs, 3) the joint normal of
     each pair (zero rows: no joint; None: no joints yet)."""
-    n = jnp.zeros((n_pairs, 3), dtype) if normal is None else jnp.asarray(normal, dtype)
+    n = np.zeros((n_pairs, 3), dtype) if normal is None else np.asarray(normal, dtype)
     if n.shape != (n_pairs, 3):
         raise ValueError(f"smooth joint init_history: normal has shape {n.shape}, expected ({n_pairs}, 3)")
-    return History(normal=n, orientation=jnp.zeros((n_pairs,), jnp.int8),
-                   closure=jnp.zeros((n_pairs,), dtype), shear=jnp.zeros((n_pairs, 3), dtype))
+    return History(normal=jnp.asarray(n), orientation=host.zeros((n_pairs,), np.int8),
+                   closure=host.zeros((n_pairs,), dtype), shear=host.zeros((n_pairs, 3), dtype))
 
 
 def _area(geom: PairGeometry, params: Params, on: jnp.ndarray) -> jnp.ndarray:

@@ -80,21 +80,23 @@ def remap_history(old_nl: NeighbourList, new_nl: NeighbourList, history):
     return history_by_key(pair_keys(old_nl), history, pair_keys(new_nl), new_nl.valid)
 
 
-def history_by_key(keys, history, want, want_valid):
+def history_by_key(keys, history, want, want_valid, xp=jnp):
     """Per-pair history looked up by pair key: for each of ``want`` (Q,) int64 keys (where
     ``want_valid`` (Q,) bool), the row of ``history`` (leaves with leading axis K) whose key
-    in ``keys`` (K,) int64, sorted ascending, matches; zeros where none does. Jit-able.
+    in ``keys`` (K,) int64, sorted ascending, matches; zeros where none does. Jit-able;
+    ``xp=numpy`` does the same on the host (no compilation) and returns numpy leaves.
     """
+    keys, want, want_valid = xp.asarray(keys), xp.asarray(want), xp.asarray(want_valid)
     k = keys.shape[0]
     if k == 0:
         return jax.tree_util.tree_map(
-            lambda leaf: jnp.zeros((want.shape[0],) + jnp.shape(leaf)[1:], jnp.asarray(leaf).dtype), history)
-    at = jnp.minimum(jnp.searchsorted(keys, want), k - 1)
+            lambda leaf: xp.zeros((want.shape[0],) + xp.shape(leaf)[1:], xp.asarray(leaf).dtype), history)
+    at = xp.minimum(xp.searchsorted(keys, want), k - 1)
     found = want_valid & (keys[at] == want)
 
     def carry(leaf):
-        leaf = jnp.asarray(leaf)
+        leaf = xp.asarray(leaf)
         mask = found.reshape((-1,) + (1,) * (leaf.ndim - 1))
-        return jnp.where(mask, leaf[at], jnp.zeros((), leaf.dtype))
+        return xp.where(mask, leaf[at], xp.zeros((), leaf.dtype))
 
     return jax.tree_util.tree_map(carry, history)

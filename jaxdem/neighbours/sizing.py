@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdem import _host as host
 from jaxdem.neighbours.builder import _scan_pairs
 from jaxdem.neighbours.cells import _CELL_MARGIN, _grid, _nth_candidate, _ranges
 from jaxdem.neighbours.compaction import touching_now
@@ -93,8 +94,8 @@ def _new_list(sizer: _Sizer, cand_cap, pair_cap, contact_cap, factor=1.5) -> Nei
     pos, radius, skin = sizer.args
     origin, cell = sizer.grid
     template = NeighbourList(
-        i=jnp.zeros(pair_cap, jnp.int32), j=jnp.zeros(pair_cap, jnp.int32),
-        valid=jnp.zeros(pair_cap, bool), n_pairs=jnp.int32(0), overflow=jnp.array(False),
+        i=host.zeros(pair_cap, np.int32), j=host.zeros(pair_cap, np.int32),
+        valid=host.zeros(pair_cap, bool), n_pairs=jnp.int32(0), overflow=jnp.array(False),
         ref_pos=jnp.asarray(pos), ref_radius=jnp.asarray(radius), skin=jnp.asarray(skin),
         origin=jnp.asarray(origin), cell_size=jnp.asarray(cell),
         peak_pairs=jnp.int32(0), peak_candidates=jnp.int32(0), peak_contacts=jnp.int32(0),
