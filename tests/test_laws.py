@@ -43,14 +43,19 @@ def run(law, params, hist, pos, vel, om, radius=(R, R), dtype=jnp.float64, twist
     Every run of up to SCAN_STEPS steps (its last row repeated, the history kept from its
     last real step) is one compiled program per law and signature, not one per run length;
     under differentiation (traced parameters) the run is scanned as it is."""
-    xs = tuple(jnp.asarray(a, dtype) for a in (pos, vel, om))
+    traced = any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves((params, hist, pos, vel, om)))
+    if traced:
+        xs = tuple(jnp.asarray(a, dtype) for a in (pos, vel, om))
+    else:  # padded in numpy: eager jnp ops would compile a program per run length
+        xs = tuple(np.asarray(a, dtype) for a in (pos, vel, om))
     n = xs[0].shape[0]
-    traced = any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves((params, hist)))
     if not traced and n < SCAN_STEPS:
-        xs = tuple(jnp.concatenate([a, jnp.repeat(a[-1:], SCAN_STEPS - n, axis=0)]) for a in xs)
+        xs = tuple(np.concatenate([a, np.repeat(a[-1:], SCAN_STEPS - n, axis=0)]) for a in xs)
     hist, out = _scan(law, twist, params, hist, xs, jnp.asarray(radius, dtype), i, j, valid,
                       jnp.asarray(first_step, jnp.int32), jnp.asarray(n, jnp.int32))
-    return hist, jax.tree.map(lambda a: a[:n], out)
+    if traced:
+        return hist, jax.tree.map(lambda a: a[:n], out)
+    return hist, jax.tree.map(lambda a: jnp.asarray(np.asarray(a)[:n]), out)
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1))
