@@ -72,10 +72,13 @@ def test_twin_experiment_recovers_moduli_and_stiffness_ratio(cube, tmp_path):
 
 def test_exact_and_differenced_derivatives_against_central_differences(cube):
     """At the paper's moduli (elastic runs): the exact moduli direction says
-    d E / d ln Ebar_c = E and d nu / d ln Ebar_c = 0 (Ebar_c with E_c and the density);
-    central differences over +-3 % agree to 0.5 % of E, and nu changes by less than 0.5 %
-    over the 6 % step (the sample's rounding-chaos noise: 0.03-0.3 % measured; divided by
-    the step it is a slope of about 5 % of nu per unit ln Ebar_c, which is noise). The differenced
+    d E / d ln Ebar_c = E and d nu / d ln Ebar_c = 0 (Ebar_c with E_c and the density).
+    Each run at +-3 % gives E exp(+-0.03) to within its rounding chaos (measured at
+    +-1 and +-3 %: up to 2.5e-4 of E with XLA's fusion emitters, 5.3e-4 with the older
+    code generator jaxdem uses; bound 1e-3), so their central difference agrees with E to
+    within 2 x 1e-3 / 0.06 = 3.3 % (measured 0.28 and 0.52 %); nu changes by less than
+    0.5 % over the 6 % step (the sample's rounding-chaos noise: 0.03-0.4 % measured;
+    divided by the step it is a slope of about 5 % of nu per unit ln Ebar_c, which is noise). The differenced
     column for kbar_r (forward, 3 %) agrees with a central +-3 % difference within 20 %:
     over a 3 % step nu changes by about 1.4 %, and each run carries the 0.1-0.3 % noise
     (measured: forward 0.105, central 0.093 per unit ln kbar_r, 13 % apart); a
@@ -98,9 +101,12 @@ def test_exact_and_differenced_derivatives_against_central_differences(cube):
         return (obj(ev.u + e).properties - obj(ev.u - e).properties) / (2 * h)
 
     E, nu = ev.properties
+    up, down = (obj(ev.u + np.array([h, 0.0])).properties for h in (0.03, -0.03))
+    assert up[0] == pytest.approx(E * math.exp(0.03), rel=1e-3)
+    assert down[0] == pytest.approx(E * math.exp(-0.03), rel=1e-3)
     fd = central(0)
     assert d["E_GPa"]["Ebar_c"] == pytest.approx(E, rel=1e-12)
-    assert fd[0] == pytest.approx(E, rel=5e-3)
+    assert fd[0] == pytest.approx(E, rel=2 * 1e-3 / 0.06)
     assert d["nu"]["Ebar_c"] == 0.0 and abs(fd[1]) * 0.06 < 5e-3 * nu  # the change over the 6 % step
     fd = central(1)
     assert d["E_GPa"]["k_ratio_bar"] == pytest.approx(fd[0], rel=0.2)
