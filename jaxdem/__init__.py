@@ -13,7 +13,7 @@ import jaxlib
 # turning them off makes a step much faster (docs/benchmarks.md). Read when the CPU
 # backend starts, so it only applies if jaxdem is imported before jax first computes;
 # a value already in XLA_FLAGS is kept. Other jaxlib versions: untested, left alone.
-# Its newer fusion emitters compile a step program 25-40 % slower than the older code
+# Its newer fusion emitters compile a step program 20-40 % slower than the older code
 # generator, for no faster step (benchmarks/xla_codegen.py); the older one is used. The
 # two round differently: a run's numbers differ at round-off (amplified by the contacts'
 # chaos into ~0.5 % on a peak), so a campaign keeps the one it started with
