@@ -80,6 +80,17 @@ def shown_path(path) -> str:
         return str(p)
 
 
+def environment() -> dict:
+    """What computed a result besides its settings: the jax and jaxlib versions and
+    ``XLA_FLAGS`` as the process has it (jaxdem's XLA CPU defaults included; another
+    code generator rounds differently: the same settings give numbers different at
+    round-off). Recorded, not part of the key."""
+    import jax
+    import jaxlib
+
+    return {"jax": jax.__version__, "jaxlib": jaxlib.__version__, "xla_flags": os.environ.get("XLA_FLAGS", "")}
+
+
 def run_key(settings: dict, version: str = __version__) -> str:
     """A ``KEY_LENGTH``-hex-digit hash of ``settings`` and the code version."""
     text = json.dumps({"settings": canonical(settings), "version": version}, sort_keys=True,

@@ -16,6 +16,8 @@ import sys
 import time
 from pathlib import Path
 
+import jax
+import jaxlib
 import numpy as np
 import pytest
 
@@ -145,6 +147,9 @@ def test_tiny_plan_table_rows_schema_and_biaxial_gate(tiny):
         res = json.loads((r.table.parent / w["result_file"]).read_text())
         assert res["key"] == w["key"] == run_key(res["settings"]) and res["attempts"] == 1
         assert res["summary"]["peak_MPa"] == _f(w["sigma1_MPa"])
+        # What computed it (the workers are threads of this process: its environment).
+        assert res["environment"] == {"jax": jax.__version__, "jaxlib": jaxlib.__version__,
+                                      "xla_flags": os.environ.get("XLA_FLAGS", "")}
 
 
 def test_the_manifest_key_changes_with_every_setting_that_decides_a_result(tiny):

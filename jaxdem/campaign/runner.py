@@ -37,7 +37,7 @@ from jaxdem.campaign import manifest
 from jaxdem.campaign.manifest import BIAXIAL, TestSpec
 from jaxdem.campaign.plan import INTACT, Plan
 from jaxdem.params import MicroParams
-from jaxdem.provenance import canonical
+from jaxdem.provenance import canonical, environment
 
 UCS_INDEX = -1  # TestSpec.sigma3_index of the UCS test when 0 is not among the plan's fractions
 
@@ -180,7 +180,8 @@ def campaign_test(block: str, sigma3_index: int, step: int, plan: Plan, params: 
               "spec": dataclasses.asdict(spec), "settings": manifest.settings(spec, plan, params),
               "summary": canonical(summary), "cause": causes[-1] if summary is None else None,
               "causes": causes, "attempts": len(causes) + (summary is not None), "code_version": __version__,
-              "wall_s": time.perf_counter() - t0, "history_dir": str(_history_dir(out, key))}
+              "environment": environment(), "wall_s": time.perf_counter() - t0,
+              "history_dir": str(_history_dir(out, key))}
     manifest.write_result(out, result)
     return result
 
