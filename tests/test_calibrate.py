@@ -75,10 +75,10 @@ def test_exact_and_differenced_derivatives_against_central_differences(cube):
     d E / d ln Ebar_c = E and d nu / d ln Ebar_c = 0 (Ebar_c with E_c and the density).
     Each run at +-3 % gives E exp(+-0.03) to within its rounding chaos (measured at
     +-1 and +-3 %: up to 2.5e-4 of E with XLA's fusion emitters, 5.3e-4 with the older
-    code generator jaxdem uses; bound 1e-3), so their central difference agrees with E to
-    within 2 x 1e-3 / 0.06 = 3.3 % (measured 0.28 and 0.52 %); nu changes by less than
-    0.5 % over the 6 % step (the sample's rounding-chaos noise: 0.03-0.4 % measured;
-    divided by the step it is a slope of about 5 % of nu per unit ln Ebar_c, which is noise). The differenced
+    code generator jaxdem uses; bound 1e-3), so their central difference is
+    E sinh(0.03) / 0.03 to within 1e-3 coth(0.03) = 3.3 % (measured 0.28 and 0.52 % from E);
+    and each gives the same nu to within 1 % (measured up to 0.41 % at +-1 and +-3 %,
+    either generator: the sample's rounding chaos). The differenced
     column for kbar_r (forward, 3 %) agrees with a central +-3 % difference within 20 %:
     over a 3 % step nu changes by about 1.4 %, and each run carries the 0.1-0.3 % noise
     (measured: forward 0.105, central 0.093 per unit ln kbar_r, 13 % apart); a
@@ -104,10 +104,11 @@ def test_exact_and_differenced_derivatives_against_central_differences(cube):
     up, down = (obj(ev.u + np.array([h, 0.0])).properties for h in (0.03, -0.03))
     assert up[0] == pytest.approx(E * math.exp(0.03), rel=1e-3)
     assert down[0] == pytest.approx(E * math.exp(-0.03), rel=1e-3)
+    assert up[1] == pytest.approx(nu, rel=1e-2) and down[1] == pytest.approx(nu, rel=1e-2)
     fd = central(0)
     assert d["E_GPa"]["Ebar_c"] == pytest.approx(E, rel=1e-12)
-    assert fd[0] == pytest.approx(E, rel=2 * 1e-3 / 0.06)
-    assert d["nu"]["Ebar_c"] == 0.0 and abs(fd[1]) * 0.06 < 5e-3 * nu  # the change over the 6 % step
+    assert fd[0] == pytest.approx(E * math.sinh(0.03) / 0.03, rel=1e-3 / math.tanh(0.03))
+    assert d["nu"]["Ebar_c"] == 0.0
     fd = central(1)
     assert d["E_GPa"]["k_ratio_bar"] == pytest.approx(fd[0], rel=0.2)
     assert d["nu"]["k_ratio_bar"] == pytest.approx(fd[1], rel=0.2)

@@ -84,7 +84,8 @@ def _f(x):
 
 def test_worker_processes_compute_in_float64():
     """LocalCluster worker processes start by spawn (JAX is not fork-safe) and import
-    jaxdem with the campaign's functions, so they compute in float64."""
+    jaxdem with the campaign's functions, so they compute in float64, and a result's
+    ``environment`` is the worker's: it inherits this process's XLA_FLAGS."""
     from dask.distributed import Client, LocalCluster
 
     from jaxdem.campaign.runner import check_workers
@@ -93,6 +94,8 @@ def test_worker_processes_compute_in_float64():
         with Client(cluster) as c:
             assert list(check_workers(c).values()) == ["float64"]
             assert c.submit(os.getpid).result() != os.getpid()
+            from jaxdem.provenance import environment
+            assert list(c.run(environment).values()) == [environment()]
 
 
 def test_the_default_plan_is_the_papers():

@@ -13,7 +13,6 @@ or not valid, so a contact that opens forgets its shear.
 from __future__ import annotations
 
 import jax.numpy as jnp
-import numpy as np
 
 from jaxdem import _host as host
 from jaxdem._pytree import pytree_dataclass
