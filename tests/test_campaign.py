@@ -456,3 +456,49 @@ def test_a_rerun_that_reads_every_result_shows_no_rate(tiny, client, capsys, tmp
     bar = capsys.readouterr().err.replace("\r", "\n").strip().splitlines()[-1]
     assert again.resumed == len(_rows(r.table)) and again.table.read_text() == r.table.read_text()
     assert f"{again.resumed}/{again.resumed}" in bar and "?test/s" in bar, bar
+
+
+def test_a_folder_computed_in_another_environment_is_refused_unless_mixed(tiny, client, tmp_path, capsys):
+    """The manifest records the workers' environment (jax, jaxlib, XLA_FLAGS). A rerun
+    whose workers have another (here other XLA_FLAGS: another code generator rounds
+    differently) is refused, one line naming both values, before any test is read or run;
+    --mix-environments runs it and the manifest then records the new one. A manifest
+    written before environments falls back to the newest result's; workers that differ
+    among themselves are refused."""
+    from jaxdem.provenance import environment
+
+    plan, d, r = tiny
+    here = environment()
+    out = tmp_path / "camp"
+    shutil.copytree(r.table.parent, out)
+    m = json.loads((out / manifest.MANIFEST).read_text())
+    assert m["environment"] == here
+    other = {**here, "xla_flags": "--xla_cpu_use_fusion_emitters=true"}
+    (out / manifest.MANIFEST).write_text(json.dumps({**m, "environment": other}))
+    with pytest.raises(ValueError, match="computed in another environment") as e:
+        run_campaign(plan, MicroParams(), out, client, progress=False)
+    assert repr(other["xla_flags"]) in str(e.value) and repr(here["xla_flags"]) in str(e.value)
+    assert json.loads((out / manifest.MANIFEST).read_text())["environment"] == other  # untouched
+    args = ["campaign", str(d / "tiny.toml"), "--out", str(out), "--in-process", "--workers", "1"]
+    assert jaxdem_main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()  # the banner, then the one line
+    assert len(err) == 2 and err[0].startswith("campaign: "), err
+    assert "computed in another environment" in err[1] and "--mix-environments" in err[1], err
+    mixed = run_campaign(plan, MicroParams(), out, client, progress=False, mix_environments=True)
+    assert mixed.resumed == len(_rows(r.table)) and mixed.table.read_text() == r.table.read_text()
+    assert json.loads((out / manifest.MANIFEST).read_text())["environment"] == here
+    # An older manifest: the newest result decides.
+    m = json.loads((out / manifest.MANIFEST).read_text())
+    del m["environment"]
+    (out / manifest.MANIFEST).write_text(json.dumps(m))
+    assert manifest.recorded_environment(out) == here
+    newest = sorted((out / manifest.RESULTS).glob("*.json"))[0]
+    res = json.loads(newest.read_text())
+    newest.write_text(json.dumps({**res, "environment": other}))
+    os.utime(newest, (time.time() + 60, time.time() + 60))
+    assert manifest.recorded_environment(out) == other
+    with pytest.raises(ValueError, match="computed in another environment"):
+        manifest.check_environment(out, {"w": here})
+    with pytest.raises(ValueError, match="2 different environments"):
+        manifest.check_environment(tmp_path / "empty", {"a": here, "b": other})
+    assert manifest.check_environment(tmp_path / "empty", {"a": here, "b": dict(here)}) == here

@@ -38,6 +38,9 @@ def add_parser(sub) -> None:
     c.add_argument("--scheduler", metavar="ADDRESS", help="run on the existing Dask cluster at ADDRESS "
                    "(e.g. tcp://10.0.0.1:8786) instead of a LocalCluster")
     c.add_argument("--retry-failed", action="store_true", help="run the tests whose result says failed again")
+    c.add_argument("--mix-environments", action="store_true",
+                   help="resume a folder whose results were computed with another jax, jaxlib or XLA_FLAGS than "
+                        "the workers have (the new results differ at round-off; each records its own)")
     c.add_argument("--out", default="results/campaign", help="campaign folder: table, manifest, results, histories")
     c.add_argument("--table-so-far", action="store_true",
                    help="run nothing: write the table of the tests ended so far in --out "
@@ -91,7 +94,7 @@ def run(args) -> int:
         print(f"campaign: {plan.source}, {len(plan.blocks)} blocks, {plan.particles} particles; "
               f"Dask dashboard {client.dashboard_link}", file=sys.stderr)
         r = run_campaign(plan, params, args.out, client, params_source, progress=not args.json,
-                         retry_failed=args.retry_failed)
+                         retry_failed=args.retry_failed, mix_environments=args.mix_environments)
     finally:
         client.close()
         if cluster is not None:

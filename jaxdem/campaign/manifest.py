@@ -10,6 +10,11 @@ again; a test without one (killed, or never started) runs again from its start.
 
 ``manifest.json``: {key: the test's settings and status}, rewritten atomically by the
 campaign's client as tests end: the index of the result files, written by one process.
+It also records what else computed the results: the micro-parameters' fingerprint and
+the workers' ``environment`` (jax, jaxlib, XLA_FLAGS: another XLA code generator gives
+the same settings numbers different at round-off). A rerun in a folder of other
+parameters is refused; one whose workers have another environment is refused unless
+asked to mix them (``check_environment``).
 """
 from __future__ import annotations
 
@@ -113,11 +118,55 @@ def check_folder(out, params: MicroParams) -> None:
                          f"these {params_fingerprint(params)}): give that campaign's --params, or another --out")
 
 
-def write_manifest(out, plan: Plan, params_source: str, entries: dict, params: MicroParams | None = None) -> Path:
+def recorded_environment(out) -> dict | None:
+    """The environment the results in folder ``out`` were computed with: the manifest's,
+    else (a manifest written before it recorded one) that of the newest result file that
+    records one; None when nothing records one."""
+    try:
+        env = json.loads((Path(out) / MANIFEST).read_text()).get("environment")
+    except (FileNotFoundError, json.JSONDecodeError):
+        env = None
+    if env is not None:
+        return env
+    for path in sorted((Path(out) / RESULTS).glob("*.json"), key=lambda p: p.stat().st_mtime, reverse=True):
+        try:
+            env = json.loads(path.read_text()).get("environment")
+        except json.JSONDecodeError:
+            continue
+        if env is not None:
+            return env
+    return None
+
+
+def check_environment(out, workers: dict, mix: bool = False) -> dict:
+    """The one environment of the ``workers`` ({worker: ``provenance.environment()``}).
+    Refuses (ValueError, one line) workers that differ among themselves, and, unless
+    ``mix``, workers whose environment differs from the one folder ``out`` records
+    (``recorded_environment``): its results and the new ones would differ at round-off
+    in one table. With ``mix`` the new environment is the one the manifest records next;
+    each result keeps its own."""
+    envs = {json.dumps(e, sort_keys=True) for e in workers.values()}
+    if len(envs) != 1:
+        raise ValueError(f"the Dask workers run in {len(envs)} different environments (jax, jaxlib, XLA_FLAGS): "
+                         f"{sorted(envs)}; start them alike")
+    env = next(iter(workers.values()))
+    recorded = recorded_environment(out)
+    if recorded is not None and recorded != env and not mix:
+        diff = ", ".join(f"{k} {recorded.get(k)!r} there, {env.get(k)!r} here"
+                         for k in sorted(set(recorded) | set(env)) if recorded.get(k) != env.get(k))
+        raise ValueError(f"--out {out}: its results were computed in another environment ({diff}): "
+                         f"start the workers with that one, or give --mix-environments")
+    return env
+
+
+def write_manifest(out, plan: Plan, params_source: str, entries: dict, params: MicroParams | None = None,
+                   environment: dict | None = None) -> Path:
     """``manifest.json``: the plan's source, the parameters' source (both as ``shown_path``)
-    and fingerprint, the code version and {key: entry} for every test decided so far."""
+    and fingerprint, the code version, the workers' environment and {key: entry} for every
+    test decided so far."""
     path = Path(out) / MANIFEST
     write_json_atomic(path, {"plan": shown_path(plan.source), "params": shown_path(params_source),
-                             "params_fingerprint": None if params is None else params_fingerprint(params), "code_version": __version__,
+                             "params_fingerprint": None if params is None else params_fingerprint(params),
+                             "code_version": __version__, "environment": environment,
                              "tests": dict(sorted(entries.items()))})
     return path

@@ -256,8 +256,11 @@ def submit_plan(client, plan: Plan, task, common: dict | None = None):
 
 
 def run_campaign(plan: Plan, params: MicroParams, out, client, params_source: str = "defaults",
-                 progress: bool = True, retry_failed: bool = False, fail=None) -> CampaignResult:
+                 progress: bool = True, retry_failed: bool = False, fail=None,
+                 mix_environments: bool = False) -> CampaignResult:
     """Run (or resume) ``plan`` on the dask.distributed ``client``; results in folder ``out``.
+    Refuses a folder of other parameters, or (unless ``mix_environments``) one whose results
+    were computed in another environment than the workers' (``manifest.check_environment``).
     Returns the table's path and rows and the counts of tests by status."""
     from dask.distributed import as_completed
     from tqdm import tqdm
@@ -267,6 +270,7 @@ def run_campaign(plan: Plan, params: MicroParams, out, client, params_source: st
     t0 = time.perf_counter()
     manifest.check_folder(out, params)
     check_workers(client)
+    env = manifest.check_environment(out, client.run(environment), mix=mix_environments)
     if scheduler_queues(client):
         print("campaign: this scheduler queues root-ish tasks (distributed.scheduler.worker-saturation is finite): "
               "gated tests may run before the remaining biaxial tests; set it to inf on the scheduler to keep the "
@@ -297,7 +301,7 @@ def run_campaign(plan: Plan, params: MicroParams, out, client, params_source: st
         if "key" in r:
             entries[r["key"]] = {"status": r["status"], "label": r["label"], "result": str(
                 manifest.result_path(out, r["key"]).relative_to(out)), "cause": r["cause"], "spec": r["spec"]}
-            manifest.write_manifest(out, plan, params_source, entries, params)
+            manifest.write_manifest(out, plan, params_source, entries, params, env)
             if r.get("read_from_file"):
                 resumed += 1
                 if not bar.disable:  # a disabled bar has no counters
