@@ -91,6 +91,27 @@ def environment() -> dict:
     return {"jax": jax.__version__, "jaxlib": jaxlib.__version__, "xla_flags": os.environ.get("XLA_FLAGS", "")}
 
 
+def xla_flag_values(flags: str) -> dict:
+    """``XLA_FLAGS`` as {flag: value} (a bare ``--flag`` is "true"): the same flags in any
+    order are the same setup."""
+    out = {}
+    for token in flags.split():
+        name, _, value = token.lstrip("-").partition("=")
+        out[name] = value if "=" in token else "true"
+    return out
+
+
+def environment_id(env: dict) -> str:
+    """One line naming an ``environment()``: jax, jaxlib and the XLA flags, sorted."""
+    flags = " ".join(f"--{k}={v}" for k, v in sorted(xla_flag_values(env.get("xla_flags", "")).items()))
+    return f"jax {env.get('jax')}, jaxlib {env.get('jaxlib')}, XLA_FLAGS {flags!r}"
+
+
+def same_environment(a: dict, b: dict) -> bool:
+    """Whether two ``environment()`` records are the same setup (flag order aside)."""
+    return environment_id(a) == environment_id(b)
+
+
 def run_key(settings: dict, version: str = __version__) -> str:
     """A ``KEY_LENGTH``-hex-digit hash of ``settings`` and the code version."""
     text = json.dumps({"settings": canonical(settings), "version": version}, sort_keys=True,

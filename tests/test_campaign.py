@@ -383,7 +383,7 @@ def test_the_manifest_names_its_plan_and_parameters_so_that_another_checkout_rea
     outside.write_text("")
     assert shown_path(outside) == str(outside.resolve()) and shown_path("<defaults>") == "<defaults>"
     plan = dataclasses.replace(load_plan(None), particles=300)
-    m = json.loads(manifest.write_manifest(tmp_path, plan, shown_path(params_path("database-4000")), {}).read_text())
+    m = json.loads(manifest.write_manifest(tmp_path, plan, shown_path(params_path("database-4000")), {}, None, None).read_text())
     assert m["plan"] == "jaxdem/campaign/paper.toml" and m["params_fingerprint"] is None
     assert (ROOT / m["params"]).is_file() and (ROOT / m["plan"]).is_file()
 
@@ -459,21 +459,26 @@ def test_a_rerun_that_reads_every_result_shows_no_rate(tiny, client, capsys, tmp
 
 
 def test_a_folder_computed_in_another_environment_is_refused_unless_mixed(tiny, client, tmp_path, capsys):
-    """The manifest records the workers' environment (jax, jaxlib, XLA_FLAGS). A rerun
-    whose workers have another (here other XLA_FLAGS: another code generator rounds
-    differently) is refused, one line naming both values, before any test is read or run;
-    --mix-environments runs it and the manifest then records the new one. A manifest
-    written before environments falls back to the newest result's; workers that differ
-    among themselves are refused."""
+    """The manifest records the environment (jax, jaxlib, XLA_FLAGS) its results were
+    computed in. A rerun whose workers have another (here other XLA_FLAGS: another code
+    generator rounds differently) is refused, one line naming both values, before any test
+    is read or run (the CLI: before a cluster starts); the same flags in another order are
+    the same environment. --mix-environments runs it; a folder of several environments
+    (the manifest says None, the results say which) then needs it every time. A manifest
+    written before environments falls back to its results'; workers that differ among
+    themselves are refused."""
     from jaxdem.provenance import environment
 
     plan, d, r = tiny
     here = environment()
+    reordered = {**here, "xla_flags": " ".join(reversed(here["xla_flags"].split()))}
+    assert len(here["xla_flags"].split()) > 1 and reordered != here  # jaxdem's two defaults at least
+    other = {**here, "xla_flags": here["xla_flags"] + " --xla_cpu_use_thunk_runtime=false"}
     out = tmp_path / "camp"
     shutil.copytree(r.table.parent, out)
     m = json.loads((out / manifest.MANIFEST).read_text())
     assert m["environment"] == here
-    other = {**here, "xla_flags": "--xla_cpu_use_fusion_emitters=true"}
+    assert manifest.check_environment(out, {"w": reordered}) == reordered
     (out / manifest.MANIFEST).write_text(json.dumps({**m, "environment": other}))
     with pytest.raises(ValueError, match="computed in another environment") as e:
         run_campaign(plan, MicroParams(), out, client, progress=False)
@@ -481,24 +486,24 @@ def test_a_folder_computed_in_another_environment_is_refused_unless_mixed(tiny, 
     assert json.loads((out / manifest.MANIFEST).read_text())["environment"] == other  # untouched
     args = ["campaign", str(d / "tiny.toml"), "--out", str(out), "--in-process", "--workers", "1"]
     assert jaxdem_main(args) == 2
-    err = capsys.readouterr().err.strip().splitlines()  # the banner, then the one line
-    assert len(err) == 2 and err[0].startswith("campaign: "), err
-    assert "computed in another environment" in err[1] and "--mix-environments" in err[1], err
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "computed in another environment" in err
+    assert "--mix-environments" in err and "Dask dashboard" not in err, err  # before a cluster starts
     mixed = run_campaign(plan, MicroParams(), out, client, progress=False, mix_environments=True)
     assert mixed.resumed == len(_rows(r.table)) and mixed.table.read_text() == r.table.read_text()
-    assert json.loads((out / manifest.MANIFEST).read_text())["environment"] == here
-    # An older manifest: the newest result decides.
+    # Nothing computed: the manifest still names the environment its results were computed in.
+    assert json.loads((out / manifest.MANIFEST).read_text())["environment"] == other
+    # An older manifest: the results decide; results of two environments need --mix-environments.
     m = json.loads((out / manifest.MANIFEST).read_text())
     del m["environment"]
     (out / manifest.MANIFEST).write_text(json.dumps(m))
-    assert manifest.recorded_environment(out) == here
-    newest = sorted((out / manifest.RESULTS).glob("*.json"))[0]
-    res = json.loads(newest.read_text())
-    newest.write_text(json.dumps({**res, "environment": other}))
-    os.utime(newest, (time.time() + 60, time.time() + 60))
-    assert manifest.recorded_environment(out) == other
-    with pytest.raises(ValueError, match="computed in another environment"):
-        manifest.check_environment(out, {"w": here})
+    assert manifest.recorded_environments(out) == [here]
+    one = sorted((out / manifest.RESULTS).glob("*.json"))[0]
+    one.write_text(json.dumps({**json.loads(one.read_text()), "environment": other}))
+    assert len(manifest.recorded_environments(out)) == 2
+    with pytest.raises(ValueError, match="computed in 2 environments"):
+        run_campaign(plan, MicroParams(), out, client, progress=False)
+    assert manifest.check_environment(out, {"w": here}, mix=True) == here
     with pytest.raises(ValueError, match="2 different environments"):
         manifest.check_environment(tmp_path / "empty", {"a": here, "b": other})
-    assert manifest.check_environment(tmp_path / "empty", {"a": here, "b": dict(here)}) == here
+    assert manifest.check_environment(tmp_path / "empty", {"a": here, "b": reordered}) in (here, reordered)

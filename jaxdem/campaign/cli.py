@@ -79,6 +79,10 @@ def run(args) -> int:
     from jaxdem.campaign import manifest
 
     manifest.check_folder(args.out, params)  # before any cluster starts
+    if not args.scheduler:  # a LocalCluster's workers have this process's environment
+        from jaxdem.provenance import environment
+
+        manifest.check_environment(args.out, {"this process": environment()}, mix=args.mix_environments)
     xla_cache(args.out)
     if args.scheduler:
         try:

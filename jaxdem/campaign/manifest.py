@@ -25,7 +25,7 @@ from pathlib import Path
 from jaxdem import __version__
 from jaxdem.campaign.plan import INTACT, Plan
 from jaxdem.params import JOINT_FIELDS, MicroParams
-from jaxdem.provenance import run_key, shown_path, write_json_atomic
+from jaxdem.provenance import environment_id, run_key, same_environment, shown_path, write_json_atomic
 
 RESULTS = "results"
 HISTORIES = "histories"
@@ -105,65 +105,72 @@ def params_fingerprint(params: MicroParams) -> str:
     return run_key({"params": params.as_settings()}, version="")  # the same parameters under any code version
 
 
+def _read_manifest(out) -> dict:
+    try:
+        return json.loads((Path(out) / MANIFEST).read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return {}
+
+
 def check_folder(out, params: MicroParams) -> None:
     """Refuse (ValueError, one line) a campaign folder whose manifest records other
     micro-parameters: its results and the new ones would share one table and one manifest.
     A manifest without a fingerprint (written before there was one) is not checked."""
-    try:
-        recorded = json.loads((Path(out) / MANIFEST).read_text()).get("params_fingerprint")
-    except (FileNotFoundError, json.JSONDecodeError):
-        return
+    recorded = _read_manifest(out).get("params_fingerprint")
     if recorded is not None and recorded != params_fingerprint(params):
         raise ValueError(f"--out {out}: its manifest.json records other micro-parameters (fingerprint {recorded}, "
                          f"these {params_fingerprint(params)}): give that campaign's --params, or another --out")
 
 
-def recorded_environment(out) -> dict | None:
-    """The environment the results in folder ``out`` were computed with: the manifest's,
-    else (a manifest written before it recorded one) that of the newest result file that
-    records one; None when nothing records one."""
-    try:
-        env = json.loads((Path(out) / MANIFEST).read_text()).get("environment")
-    except (FileNotFoundError, json.JSONDecodeError):
-        env = None
+def recorded_environments(out) -> list[dict]:
+    """The environments the results in folder ``out`` were computed with, each once (as
+    ``same_environment`` compares them): the manifest's, else (a manifest written before it
+    recorded one) those its result files record; [] when nothing records one."""
+    env = _read_manifest(out).get("environment")
     if env is not None:
-        return env
-    for path in sorted((Path(out) / RESULTS).glob("*.json"), key=lambda p: p.stat().st_mtime, reverse=True):
+        return [env]
+    found = {}
+    for path in (Path(out) / RESULTS).glob("*.json"):  # atomic writes: a file is whole or absent
         try:
             env = json.loads(path.read_text()).get("environment")
         except json.JSONDecodeError:
             continue
         if env is not None:
-            return env
-    return None
+            found.setdefault(environment_id(env), env)
+    return [found[k] for k in sorted(found)]
 
 
 def check_environment(out, workers: dict, mix: bool = False) -> dict:
     """The one environment of the ``workers`` ({worker: ``provenance.environment()``}).
     Refuses (ValueError, one line) workers that differ among themselves, and, unless
-    ``mix``, workers whose environment differs from the one folder ``out`` records
-    (``recorded_environment``): its results and the new ones would differ at round-off
-    in one table. With ``mix`` the new environment is the one the manifest records next;
-    each result keeps its own."""
-    envs = {json.dumps(e, sort_keys=True) for e in workers.values()}
+    ``mix``, a folder ``out`` whose results were computed in another environment
+    (``recorded_environments``), or in several: its results and the new ones would differ
+    at round-off in one table."""
+    if not workers:
+        raise ValueError("no Dask workers to run the campaign")
+    envs = {environment_id(e): e for e in workers.values()}
     if len(envs) != 1:
         raise ValueError(f"the Dask workers run in {len(envs)} different environments (jax, jaxlib, XLA_FLAGS): "
-                         f"{sorted(envs)}; start them alike")
-    env = next(iter(workers.values()))
-    recorded = recorded_environment(out)
-    if recorded is not None and recorded != env and not mix:
-        diff = ", ".join(f"{k} {recorded.get(k)!r} there, {env.get(k)!r} here"
-                         for k in sorted(set(recorded) | set(env)) if recorded.get(k) != env.get(k))
-        raise ValueError(f"--out {out}: its results were computed in another environment ({diff}): "
-                         f"start the workers with that one, or give --mix-environments")
-    return env
+                         f"{'; '.join(sorted(envs))}: start them alike")
+    env = next(iter(envs.values()))
+    recorded = recorded_environments(out)
+    if mix or not recorded or (len(recorded) == 1 and same_environment(recorded[0], env)):
+        return env
+    if len(recorded) > 1:
+        raise ValueError(f"--out {out}: its results were computed in {len(recorded)} environments "
+                         f"({'; '.join(environment_id(e) for e in recorded)}): give --mix-environments to add to them")
+    there = recorded[0]
+    diff = ", ".join(f"{k} {there.get(k)!r} there, {env.get(k)!r} here"
+                     for k in sorted(set(there) | set(env)) if there.get(k) != env.get(k))
+    raise ValueError(f"--out {out}: its results were computed in another environment ({diff}): "
+                     f"start the workers with that one, or give --mix-environments")
 
 
-def write_manifest(out, plan: Plan, params_source: str, entries: dict, params: MicroParams | None = None,
-                   environment: dict | None = None) -> Path:
+def write_manifest(out, plan: Plan, params_source: str, entries: dict, params: MicroParams | None,
+                   environment: dict | None) -> Path:
     """``manifest.json``: the plan's source, the parameters' source (both as ``shown_path``)
-    and fingerprint, the code version, the workers' environment and {key: entry} for every
-    test decided so far."""
+    and fingerprint, the code version, the environment the folder's results were computed
+    in (None: several) and {key: entry} for every test decided so far."""
     path = Path(out) / MANIFEST
     write_json_atomic(path, {"plan": shown_path(plan.source), "params": shown_path(params_source),
                              "params_fingerprint": None if params is None else params_fingerprint(params),

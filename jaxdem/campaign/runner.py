@@ -37,7 +37,7 @@ from jaxdem.campaign import manifest
 from jaxdem.campaign.manifest import BIAXIAL, TestSpec
 from jaxdem.campaign.plan import INTACT, Plan
 from jaxdem.params import MicroParams
-from jaxdem.provenance import canonical, environment
+from jaxdem.provenance import canonical, environment, environment_id, same_environment
 
 UCS_INDEX = -1  # TestSpec.sigma3_index of the UCS test when 0 is not among the plan's fractions
 
@@ -269,8 +269,15 @@ def run_campaign(plan: Plan, params: MicroParams, out, client, params_source: st
 
     t0 = time.perf_counter()
     manifest.check_folder(out, params)
+    if not client.scheduler_info().get("workers"):
+        print("campaign: waiting for a Dask worker to join the scheduler", file=sys.stderr)
+        client.wait_for_workers(1)
     check_workers(client)
     env = manifest.check_environment(out, client.run(environment), mix=mix_environments)
+    # The manifest names the one environment the folder's results were computed in (None:
+    # several): those recorded so far, plus those of the results this run computes.
+    envs = {environment_id(e): e for e in manifest.recorded_environments(out)} or {environment_id(env): env}
+    warned = False
     if scheduler_queues(client):
         print("campaign: this scheduler queues root-ish tasks (distributed.scheduler.worker-saturation is finite): "
               "gated tests may run before the remaining biaxial tests; set it to inf on the scheduler to keep the "
@@ -301,7 +308,15 @@ def run_campaign(plan: Plan, params: MicroParams, out, client, params_source: st
         if "key" in r:
             entries[r["key"]] = {"status": r["status"], "label": r["label"], "result": str(
                 manifest.result_path(out, r["key"]).relative_to(out)), "cause": r["cause"], "spec": r["spec"]}
-            manifest.write_manifest(out, plan, params_source, entries, params, env)
+            if not r.get("read_from_file") and r.get("environment") is not None:
+                if not same_environment(r["environment"], env) and not warned:  # a worker that joined later
+                    print(f"campaign: {r['label']} was computed in another environment than the first workers' "
+                          f"({environment_id(r['environment'])}, not {environment_id(env)}); its result records it",
+                          file=sys.stderr)
+                    warned = True
+                envs.setdefault(environment_id(r["environment"]), r["environment"])
+            manifest.write_manifest(out, plan, params_source, entries, params,
+                                    next(iter(envs.values())) if len(envs) == 1 else None)
             if r.get("read_from_file"):
                 resumed += 1
                 if not bar.disable:  # a disabled bar has no counters
