@@ -74,8 +74,8 @@ def test_exact_and_differenced_derivatives_against_central_differences(cube):
     """At the paper's moduli (elastic runs): the exact moduli direction says
     d E / d ln Ebar_c = E and d nu / d ln Ebar_c = 0 (Ebar_c with E_c and the density).
     Each run at +-3 % gives E exp(+-0.03) to within its rounding chaos (measured at
-    +-1 and +-3 %: up to 2.5e-4 of E with XLA's fusion emitters, 5.3e-4 with the older
-    code generator jaxdem uses; bound 1e-3), so their central difference is
+    +-1, +-3, +-10 and +-20 %: up to 4.5e-4 of E with XLA's fusion emitters, 5.7e-4 with the
+    older code generator jaxdem uses; bound 1e-3), so their central difference is
     E sinh(0.03) / 0.03 to within 1e-3 coth(0.03) = 3.3 % (measured 0.28 and 0.52 % from E);
     and each gives the same nu to within 1 % (measured up to 0.41 % at +-1 and +-3 %,
     either generator: the sample's rounding chaos). The differenced
@@ -105,6 +105,12 @@ def test_exact_and_differenced_derivatives_against_central_differences(cube):
     assert up[0] == pytest.approx(E * math.exp(0.03), rel=1e-3)
     assert down[0] == pytest.approx(E * math.exp(-0.03), rel=1e-3)
     assert up[1] == pytest.approx(nu, rel=1e-2) and down[1] == pytest.approx(nu, rel=1e-2)
+    # The same at +-20 % (rounding chaos measured up to 5.7e-4 of E there too) pins the
+    # exponent of E in Ebar_c, ln(E+ / E-) / 0.4, to 1 within 2e-3 / 0.4 = 0.5 %.
+    up20, down20 = (obj(ev.u + np.array([h, 0.0])).properties for h in (0.2, -0.2))
+    assert up20[0] == pytest.approx(E * math.exp(0.2), rel=1e-3)
+    assert down20[0] == pytest.approx(E * math.exp(-0.2), rel=1e-3)
+    assert math.log(up20[0] / down20[0]) / 0.4 == pytest.approx(1.0, abs=5e-3)
     fd = central(0)
     assert d["E_GPa"]["Ebar_c"] == pytest.approx(E, rel=1e-12)
     assert fd[0] == pytest.approx(E * math.sinh(0.03) / 0.03, rel=1e-3 / math.tanh(0.03))
