@@ -58,8 +58,8 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--joint-dmin", type=positive_float("--joint-dmin"), default=None, metavar="MM",
                    help="smallest particle diameter of the joint tests' cylinders, mm (default 5.5; the paper's 2.7)")
     r.add_argument("--joint-rate", type=positive_float("--joint-rate"), default=None, metavar="R",
-                   help="axial strain rate of the joint normal test, 1/s (default 0.1; B is the same at 1 and "
-                        "0.2 /s, docs/calibration.md)")
+                   help="axial strain rate of the joint normal test, 1/s (default 0.1; the calibrated joint's B is "
+                        "the same at 1 and 0.3 /s, docs/calibration.md)")
     r.add_argument("--warm-start", default=None, nargs="+", metavar="HISTORY.h5",
                    help="start at the best evaluation of earlier runs of the same targets (their free parameters "
                         "among these); gd fits its first Jacobian to their evaluations (none counts in --budget)")

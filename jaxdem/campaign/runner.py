@@ -19,7 +19,9 @@ The biaxial tests go first (Dask priority 10 against 0): on a scheduler whose
 because their task group counts as root-ish (many tasks on one dependency) and waits in
 the scheduler's queue while the gated tests, sent to the workers as soon as their gate
 ends, keep every worker busy. ``local_cluster`` turns that queue off; on another scheduler
-``run_campaign`` says so.
+``run_campaign`` says so. The priority orders each worker's own ready tasks: with several
+workers, one whose biaxial tests have ended runs gated tests while another still holds
+biaxial tests (benchmarks/campaign_order.py); no worker idles while a test is ready.
 """
 from __future__ import annotations
 
