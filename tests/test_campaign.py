@@ -141,8 +141,13 @@ def test_tiny_plan_table_rows_schema_and_biaxial_gate(tiny):
         elif w["test"] != "biaxial":  # the intact test at the same (sigma_2, sigma_3)
             assert w["sigma_I_MPa"] == intact[(w["sigma2_MPa"], w["sigma3_MPa"])]["sigma1_MPa"]
             assert w["sigma_I_source"] == "test"
-        else:  # sigma_2 = its own strength: Modified Lade fitted to the intact tests
-            assert w["sigma_I_source"] == "lade" and _f(w["sigma_I_MPa"]) >= _f(w["sigma2_MPa"])
+        else:  # sigma_2 = its own strength: between the intact tests at its sigma_3 that bracket it
+            pts = sorted((_f(v["sigma2_MPa"]), _f(v["sigma1_MPa"])) for v in intact.values()
+                         if v["sigma3_MPa"] == w["sigma3_MPa"])
+            s2 = _f(w["sigma2_MPa"])
+            (x0, y0), (x1, y1) = next((a, b) for a, b in zip(pts, pts[1:]) if a[0] <= s2 <= b[0])
+            assert w["sigma_I_source"] == "interpolated"
+            assert _f(w["sigma_I_MPa"]) == pytest.approx(y0 + (y1 - y0) * (s2 - x0) / (x1 - x0), rel=1e-12)
     # One result file per row, keyed by the run key of its settings; the manifest indexes them all.
     m = json.loads(r.manifest.read_text())
     assert sorted(m["tests"]) == sorted(w["key"] for w in rows) and len({w["key"] for w in rows}) == len(rows)
@@ -315,6 +320,25 @@ def test_a_failed_test_is_retried_once_reported_and_kept_in_the_table(tiny, clie
                          fail=FailOn(f"{SYSTEM} triaxial", times=1))
     assert fixed.table.read_text() == r.table.read_text()
     assert json.loads((out / bad["result_file"]).read_text())["attempts"] == 2
+
+
+def test_sigma_I_between_intact_tests_not_bridged_nor_extrapolated(tiny):
+    """sigma_I between the two intact tests at the row's sigma_3 that bracket its sigma_2,
+    on their straight line, only when they are at most a plan step apart (a missing test is
+    not bridged) and only inside their range; a jointed biaxial row stronger than the intact
+    biaxial test (outside the range) gets Modified Lade instead."""
+    rows = [{"sigma3_MPa": 1.0, "sigma2_MPa": x, "sigma1_MPa": y} for x, y in ((1.0, 5.0), (3.0, 7.0), (3.5, 3.5))]
+    at = table._interpolator(rows, step_MPa=2.0)
+    assert at(2.0, 1.0) == 6.0 and at(3.25, 1.0) == 5.25 and at(1.0, 1.0) == 5.0
+    assert at(0.5, 1.0) is None and at(3.6, 1.0) is None and at(2.0, 2.0) is None  # outside, or another sigma_3
+    assert table._interpolator(rows, step_MPa=1.5)(2.0, 1.0) is None and table._interpolator(rows, 1.5)(3.2, 1.0) == pytest.approx(5.6)
+    plan, d, r = tiny
+    results = [json.loads(f.read_text()) for f in sorted((r.table.parent / manifest.RESULTS).glob("*.json"))]
+    intact_biax = next(x for x in results if x["spec"]["block"] == INTACT and x["spec"]["kind"] == "biaxial")
+    j = next(n for n, x in enumerate(results) if x["spec"]["block"] == SYSTEM and x["spec"]["kind"] == "biaxial")
+    stronger = dict(results[j], summary={**results[j]["summary"], "peak_MPa": intact_biax["summary"]["peak_MPa"] * 1.01})
+    w = next(w for w in table.build(results[:j] + [stronger] + results[j + 1:], plan) if w["key"] == stronger["key"])
+    assert w["sigma_I_source"] == "lade" and w["sigma_I_MPa"] > w["sigma2_MPa"]
 
 
 def test_capped_and_blocked_rows_stay_in_the_table_with_their_cause(tiny, tmp_path):

@@ -122,7 +122,7 @@ def run(args) -> int:
 def table_so_far(plan, params, out, as_json: bool) -> int:
     """``--table-so-far``: the table of the tests ended in ``out``, nothing run: the rows
     the finished campaign will have for them, except sigma_I where it comes from Modified
-    Lade (fitted to the intact tests ended so far; "waiting" with fewer than 3)."""
+    Lade (fitted to the intact tests ended so far; "waiting" with fewer than 4)."""
     from jaxdem.campaign import manifest, table
     from jaxdem.campaign.runner import results_so_far
 

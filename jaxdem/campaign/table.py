@@ -13,9 +13,13 @@ sigma1 is the peak of sigma_1 (z); a biaxial row's sigma2 is its sigma1 (sigma_2
 sigma_1). sigma_c is the UCS of the campaign's intact uniaxial test. sigma_I, the intact
 block's strength at the row's (sigma_2, sigma_3): an intact row's own strength; for a
 jointed row, the intact test at the same (sigma_2, sigma_3) where the plan has one
-(``sigma_I_source`` "test": the grids share sigma_2 = sigma_3 + k step UCS), else Modified
-Lade fitted to the intact tests ("lade"; the jointed biaxial rows, whose sigma_2 is their
-own strength), as docs/model.md §12 says for sigma_I where no intact test exists.
+(``sigma_I_source`` "test": the grids share sigma_2 = sigma_3 + k step UCS); else, where
+the row's sigma_2 lies between two intact tests at its sigma_3 no more than a plan step
+apart in sigma_2 (the intact biaxial test counts, at sigma_2 = its strength), the straight
+line between them ("interpolated": the jointed biaxial rows, whose sigma_2 is their own
+strength); else Modified Lade fitted to the intact tests ("lade"). docs/model.md §12.2
+says why interpolation first: Lade's fit to the simulated intact block is off by up to 8 %
+along a sigma_3, more than the interpolation's error between tests one step apart.
 """
 from __future__ import annotations
 
@@ -39,10 +43,17 @@ HEADER = COLUMNS + EXTRA
 LADE_STARTS = 4
 
 
+def lade_min_tests() -> int:
+    """The fewest intact tests Modified Lade can be fitted to (more than its coefficients + 1)."""
+    from criteria import intact
+
+    return intact.CRITERIA["lade"].m + 2
+
+
 def _lade(intact_rows):
     """sigma_I(sigma_2, sigma_3) in MPa from Modified Lade fitted (gradient descent) to the
-    intact rows, or None with fewer than 3 of them."""
-    if len(intact_rows) < 3:
+    intact rows, or None with fewer than ``lade_min_tests()`` of them."""
+    if len(intact_rows) < lade_min_tests():
         return None
     from criteria import data as cdata, fit, intact
 
@@ -50,6 +61,27 @@ def _lade(intact_rows):
     d = cdata.make(s[:, 0], s[:, 1], s[:, 2], source="campaign intact tests")
     theta = fit.fit_gd(intact.CRITERIA["lade"], d, starts=LADE_STARTS, seed=0).theta
     return lambda s2, s3: float(intact.sigma_I("lade", theta, s2 * 1e6, s3 * 1e6)) / 1e6
+
+
+def _interpolator(intact_rows, step_MPa: float):
+    """sigma_I(sigma_2, sigma_3) in MPa on the straight line between the two intact tests
+    at that sigma_3 (the same float: the grids share it) that bracket sigma_2, at most
+    ``step_MPa`` apart in sigma_2 (so a missing test is not bridged); None where there are none."""
+    by_s3 = {}
+    for w in intact_rows:
+        by_s3.setdefault(w["sigma3_MPa"], []).append((w["sigma2_MPa"], w["sigma1_MPa"]))
+    grids = {s3: np.array(sorted(pts)) for s3, pts in by_s3.items()}
+
+    def at(s2: float, s3: float):
+        g = grids.get(s3)
+        if g is None or len(g) < 2 or not g[0, 0] <= s2 <= g[-1, 0]:
+            return None
+        j = min(max(int(np.searchsorted(g[:, 0], s2)), 1), len(g) - 1)
+        (x0, y0), (x1, y1) = g[j - 1], g[j]
+        if x1 - x0 > step_MPa * (1 + 1e-9):
+            return None
+        return float(y0 + (y1 - y0) * (s2 - x0) / (x1 - x0))
+    return at
 
 
 def _order(plan: Plan, r: dict):
@@ -96,6 +128,7 @@ def build(results: list[dict], plan: Plan, so_far: bool = False) -> list[dict]:
                                       f"this biaxial strength, the first {plan.max_sigma2_steps} were run"})
     intact_done = [w for w in rows if w["status"] == "done" and w["system"] == INTACT]
     exact = {(w["sigma2_MPa"], w["sigma3_MPa"]): w["sigma1_MPa"] for w in intact_done if w["test"] != "biaxial"}
+    between = _interpolator(intact_done, plan.sigma2_step_fraction * sigma_c) if sigma_c is not None else None
     lade = None
     for w in rows:
         if w["status"] != "done":
@@ -104,13 +137,16 @@ def build(results: list[dict], plan: Plan, so_far: bool = False) -> list[dict]:
             w.update(sigma_I_MPa=w["sigma1_MPa"], sigma_I_source="self")
         elif (w["sigma2_MPa"], w["sigma3_MPa"]) in exact and w["test"] != "biaxial":
             w.update(sigma_I_MPa=exact[(w["sigma2_MPa"], w["sigma3_MPa"])], sigma_I_source="test")
+        elif between is not None and (s_I := between(w["sigma2_MPa"], w["sigma3_MPa"])) is not None:
+            w.update(sigma_I_MPa=s_I, sigma_I_source="interpolated")
         else:
             lade = _lade(intact_done) if lade is None else lade
             if lade is None and so_far:
-                w.update(status="waiting", cause="sigma_I: fewer than 3 intact tests ended so far to fit "
-                                                  "Modified Lade to")
+                w.update(status="waiting", cause=f"sigma_I: fewer than {lade_min_tests()} intact tests ended so "
+                                                  "far to fit Modified Lade to")
             elif lade is None:
-                w.update(status="failed", cause="no sigma_I: fewer than 3 intact tests ended to fit Modified Lade to")
+                w.update(status="failed", cause=f"no sigma_I: fewer than {lade_min_tests()} intact tests ended to "
+                                                "fit Modified Lade to")
             else:
                 w.update(sigma_I_MPa=lade(w["sigma2_MPa"], w["sigma3_MPa"]), sigma_I_source="lade")
     return rows
