@@ -173,11 +173,15 @@ def _fit(a, intact_fit: bool) -> int:
 
     a.method = a.method or ("gd" if intact_fit else "both")
     data = cdata.load(a.data, intact=intact_fit)
-    intact_rows = 0
+    intact_rows = jointed_rows = 0
     if not intact_fit and data.system and any(s == "" for s in data.system):
         # A campaign table: its intact rows (F = 0) say nothing of a rock mass criterion (as --criterion all).
         jointed = database.jointed(data)
         intact_rows, data = data.n - jointed.n, jointed
+    if intact_fit and database.is_jointed(data).any():
+        # A campaign table: its jointed rows are not the intact rock's strengths.
+        only = database.intact_tests(data)
+        jointed_rows, data = data.n - only.n, only
     c = (intact.CRITERIA if intact_fit else rockmass.CRITERIA)[a.criterion]
     # Grid sizes: implicit intact criteria cost ~100 evaluations per point, so their grids are smaller.
     points, refine = (40_000, 3) if intact_fit else (1_000_000, 2)
@@ -204,10 +208,13 @@ def _fit(a, intact_fit: bool) -> int:
             obj["left_out_rows"] = list(data.left_out)
         if not intact_fit:
             obj["determined"], obj["reason"], obj["intact_rows_left_out"] = ok, why or None, intact_rows
+        else:
+            obj["jointed_rows_left_out"] = jointed_rows
         print(dumps(obj))
         return 0
     print(f"{c.name} fitted to {data.n} tests from {a.data}" + _left_out_note(data)
-          + (f" ({intact_rows} intact rows left out: F = 0)" if intact_rows else ""))
+          + (f" ({intact_rows} intact rows left out: F = 0)" if intact_rows else "")
+          + (f" ({jointed_rows} jointed rows left out: not the intact rock)" if jointed_rows else ""))
     if not ok:
         print(f"  NOT DETERMINED by these data: {why}")
     for k, r in out.items():

@@ -56,14 +56,27 @@ def resolve_criteria(names: str | Sequence[str]) -> tuple[str, ...]:
     return names
 
 
-def jointed(data: cdata.StrengthData) -> cdata.StrengthData:
-    """The jointed rows: a system label, or (without labels) a non-zero fracture tensor."""
+def is_jointed(data: cdata.StrengthData) -> np.ndarray:
+    """Per row: jointed (a system label, or without labels a non-zero fracture tensor)."""
     if data.system:
-        mask = np.array([s != "" for s in data.system])
-    else:
-        mask = (np.asarray(data.F11) + np.asarray(data.F22) + np.asarray(data.F33)) > 0
+        return np.array([s != "" for s in data.system])
+    return (np.asarray(data.F11) + np.asarray(data.F22) + np.asarray(data.F33)) > 0
+
+
+def jointed(data: cdata.StrengthData) -> cdata.StrengthData:
+    """The jointed rows (``is_jointed``)."""
+    mask = is_jointed(data)
     if not mask.any():
         raise ValueError(f"{data.source}: no jointed rows (every row is intact: empty system, F = 0)")
+    return data.take(mask).replace(left_out=data.left_out)
+
+
+def intact_tests(data: cdata.StrengthData) -> cdata.StrengthData:
+    """The intact rows (not ``is_jointed``): what an intact criterion is fitted to."""
+    mask = ~is_jointed(data)
+    if not mask.any():
+        raise ValueError(f"{data.source}: no intact rows (every row names a joint system or has F > 0): "
+                         "an intact criterion needs intact tests")
     return data.take(mask).replace(left_out=data.left_out)
 
 

@@ -84,6 +84,27 @@ def test_intact_fit_json(files, capsys):
         assert abs(obj["params"][k] - v) < 3 * obj["stderr"][k], (k, obj["params"][k], v)
 
 
+def test_intact_fit_of_a_campaign_table_uses_its_intact_rows_only(files, capsys, tmp_path):
+    """A table of intact and jointed rows (a campaign's): the intact criterion is fitted to
+    the intact rows alone (the jointed strengths are not the intact rock's), the same fit as
+    on those rows by themselves, and the output says how many jointed rows it left out; a
+    table of jointed rows only is refused, one line."""
+    intact_lines = (files / "intact.csv").read_text().splitlines()
+    jointed_lines = (files / "jointed.csv").read_text().splitlines()
+    assert intact_lines[0] == jointed_lines[0]
+    (tmp_path / "mixed.csv").write_text("\n".join(jointed_lines[:5] + intact_lines[1:] + jointed_lines[5:]) + "\n")
+    args = ["--criterion", "mogi", "--json", "--starts", "2"]
+    code, out, _ = _run(["intact-fit", str(tmp_path / "mixed.csv"), *args], capsys)
+    mixed = json.loads(out)
+    code2, out2, _ = _run(["intact-fit", str(files / "intact.csv"), *args], capsys)
+    alone = json.loads(out2)
+    assert code == code2 == 0 and mixed["n"] == alone["n"] == len(intact_lines) - 1
+    assert mixed["jointed_rows_left_out"] == len(jointed_lines) - 1 and alone["jointed_rows_left_out"] == 0
+    assert mixed["params"] == pytest.approx(alone["params"], rel=1e-9)
+    code, out, err = _run(["intact-fit", str(files / "jointed.csv"), "--criterion", "mogi"], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "no intact rows" in err
+
+
 BAD = [
     ([], "required"),
     (["nonsense"], "invalid choice"),
