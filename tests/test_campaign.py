@@ -341,6 +341,21 @@ def test_sigma_I_between_intact_tests_not_bridged_nor_extrapolated(tiny):
     assert w["sigma_I_source"] == "lade" and w["sigma_I_MPa"] > w["sigma2_MPa"]
 
 
+def test_a_peak_below_sigma2_is_a_failed_row_not_a_broken_table(tiny, tmp_path):
+    """A done test whose peak sigma_1 is below its sigma_2 (a block with no strength left
+    above sigma_2) is no strength datum: its row says failed with the cause, and the table
+    still loads into criteria (which refuses sigma_1 < sigma_2) with that row left out."""
+    plan, d, r = tiny
+    results = [json.loads(f.read_text()) for f in sorted((r.table.parent / manifest.RESULTS).glob("*.json"))]
+    j = next(n for n, x in enumerate(results) if x["spec"]["block"] == SYSTEM and x["spec"]["kind"] == "triaxial")
+    weak = dict(results[j], summary={**results[j]["summary"], "peak_MPa": results[j]["spec"]["sigma2_MPa"] * 0.99})
+    rows = table.build(results[:j] + [weak] + results[j + 1:], plan)
+    w = next(w for w in rows if w["key"] == weak["key"])
+    assert w["status"] == "failed" and w["sigma1_MPa"] == "" and "below sigma_2" in w["cause"]
+    data = cdata.load(table.write(tmp_path / "t.csv", rows))
+    assert data.n == len(rows) - 1 and len(data.left_out) == 1
+
+
 def test_capped_and_blocked_rows_stay_in_the_table_with_their_cause(tiny, tmp_path):
     """A plan whose max_sigma2_steps cuts the sigma_2 tests gets a capped row; a test its
     failed gate left undecided a blocked row; criteria leaves both out and says which."""

@@ -118,6 +118,9 @@ def build(results: list[dict], plan: Plan, so_far: bool = False) -> list[dict]:
             row.update(sigma1_MPa=peak, sigma2_MPa=peak if s["kind"] == "biaxial" else s["sigma2_MPa"],
                        peak_reached=summ.get("peak_reached"), end_reason=summ.get("end_reason"),
                        F11=summ.get("F11", 0.0), F22=summ.get("F22", 0.0), F33=summ.get("F33", 0.0))
+            if s["kind"] != "biaxial" and peak < s["sigma2_MPa"]:  # no strength above sigma_2: not a data point
+                row.update(status="failed", sigma1_MPa="", cause=f"peak sigma_1 {peak:.6g} MPa below sigma_2 "
+                           f"{s['sigma2_MPa']:.6g} MPa: the block had no strength left above its sigma_2")
         rows.append(row)
         if r["status"] == "done" and s["kind"] == "biaxial" and sigma_c is not None:
             n = len(sigma2_values(s["sigma3_MPa"], summ["peak_MPa"], sigma_c, plan.sigma2_step_fraction))
