@@ -174,7 +174,7 @@ def _fit(a, intact_fit: bool) -> int:
     a.method = a.method or ("gd" if intact_fit else "both")
     data = cdata.load(a.data, intact=intact_fit)
     intact_rows = jointed_rows = 0
-    if not intact_fit and data.system and any(s == "" for s in data.system):
+    if not intact_fit and data.system and not database.is_jointed(data).all():
         # A campaign table: its intact rows (F = 0) say nothing of a rock mass criterion (as --criterion all).
         jointed = database.jointed(data)
         intact_rows, data = data.n - jointed.n, jointed

@@ -99,7 +99,7 @@ def determined(criterion, theta, data, keep=None) -> tuple[bool, str, float]:
     if keep is not None:
         pred, J = pred[np.asarray(keep)], J[np.asarray(keep)]
     n = J.shape[0]
-    if n <= m + 1:
+    if n < fit.min_tests(m):
         return False, f"{n} tests are too few for {m} coefficients (need more than {m + 1})", math.inf
     theta = np.asarray(theta, dtype=float)
     low, high = (np.asarray(b, dtype=float) for b in criterion.box(data))
@@ -199,7 +199,7 @@ def fit_all(data: cdata.StrengthData, criteria: str | Sequence[str] = "all", sta
     out = {}
     for name in resolve_criteria(criteria):
         c = rockmass.CRITERIA[name]
-        if db.n <= c.m + 1:
+        if db.n < fit.min_tests(c.m):
             out[name] = CriterionFit(name, db.n, None, None, False,
                                      f"{db.n} jointed tests are too few for {c.m} coefficients "
                                      f"(need more than {c.m + 1})", math.inf)
@@ -307,7 +307,7 @@ def crossval(data: cdata.StrengthData, criterion: str = "eq13", starts: int = 8,
         test = label == s
         train = ~test
         n_train = int(train.sum())
-        if n_train <= c.m + 1:
+        if n_train < fit.min_tests(c.m):
             folds.append(Fold(s, n_train, int(test.sum()), None, None, False,
                               f"{n_train} training tests are too few for {c.m} coefficients", math.nan,
                               math.nan, math.nan, s1[test] / 1e6, np.full(int(test.sum()), np.nan)))

@@ -55,11 +55,17 @@ def _jit_on_arrays(f):
     return call
 
 
+def min_tests(m: int) -> int:
+    """The fewest tests a fit of m coefficients accepts: more than m + 1, so that the
+    adjusted R^2's n - m - 1 degrees of freedom are positive."""
+    return m + 2
+
+
 def adjusted_r2(observed, predicted, m: int) -> jax.Array:
-    """Adjusted R^2 of docs/model.md §13 over n points and m fitted coefficients (needs n > m + 1)."""
+    """Adjusted R^2 of docs/model.md §13 over n points and m fitted coefficients (needs n >= ``min_tests(m)``)."""
     xp = np if isinstance(observed, np.ndarray) and isinstance(predicted, np.ndarray) else jnp
     n = observed.shape[-1]
-    if n <= m + 1:
+    if n < min_tests(m):
         raise ValueError(f"adjusted R^2 needs more than m + 1 = {m + 1} data points, got n = {n}")
     se = xp.sum((predicted - observed) ** 2, axis=-1) / (n - m - 1)
     st = xp.sum((observed - xp.mean(observed, axis=-1, keepdims=True)) ** 2, axis=-1) / (n - 1)
@@ -179,7 +185,7 @@ def _result(criterion, method, theta, data, seconds, **extra) -> FitResult:
 
 
 def _check(criterion: Criterion, data) -> None:
-    if data.n <= criterion.m + 1:
+    if data.n < min_tests(criterion.m):
         raise ValueError(f"{data.source}: {data.n} tests are too few to fit {criterion.m} coefficients "
                          f"of {criterion.name} (need more than {criterion.m + 1})")
 

@@ -240,8 +240,8 @@ def database_figures(table, out_dir, prefix: str = "database_", fits=None, cvs=N
     """Write the database figures of ``table`` (a path or ``StrengthData``) into out_dir, each
     atomically, and return {name: path}. fits / cvs: results of ``database.fit_all`` /
     ``database.crossval`` to reuse (else computed with starts, steps, polish); intact_fit: a
-    Modified Lade fit of the intact rows to reuse, None to fit one (when there are more than 3
-    intact rows), False for the intact points alone; grid_points = 0 leaves out the R^2 grids."""
+    Modified Lade fit of the intact rows to reuse, None to fit one (with at least
+    ``fit.min_tests`` intact rows), False for the intact points alone; grid_points = 0 leaves out the R^2 grids."""
     from criteria import data as cdata
     from criteria import database, fit as cfit, intact, rockmass
 
@@ -261,7 +261,7 @@ def database_figures(table, out_dir, prefix: str = "database_", fits=None, cvs=N
     put("predicted_vs_simulated", predicted_vs_simulated(fits, db))
     for name in ("eq13", "eq14"):
         c = rockmass.CRITERIA[name]
-        if grid_points and name in fits and db.n > c.m + 1:
+        if grid_points and name in fits and db.n >= cfit.min_tests(c.m):
             put(f"r2_grid_{name}", r2_slices(cfit.fit_grid(c, db, points=grid_points)))
     best = fits.get("eq13")
     put("strength_vs_sigma2_jointed", strength_vs_sigma2(db, best.gd if best is not None and best.gd else None))
@@ -269,11 +269,10 @@ def database_figures(table, out_dir, prefix: str = "database_", fits=None, cvs=N
     put("strength_ratio_vs_fracture_tensor", strength_ratio_vs_fracture_tensor(db))
     if cvs:
         put("crossval_rmse", crossval_errors(cvs))
-    sysarr = np.array(data.system) if data.system else np.array([""] * data.n)
-    intact_rows = data.take(sysarr == "") if data.system else None
-    if intact_rows is not None and intact_rows.n > 0:
+    intact_rows = database.intact_tests(data) if data.system and not database.is_jointed(data).all() else None
+    if intact_rows is not None:
         lade = None if intact_fit is False else intact_fit
-        if intact_fit is None and intact_rows.n > 3:
+        if intact_fit is None and intact_rows.n >= cfit.min_tests(intact.CRITERIA["lade"].m):
             lade = cfit.fit_gd(intact.CRITERIA["lade"], intact_rows, starts=starts, steps=steps, polish=polish)
         put("intact_strength_vs_sigma2", strength_vs_sigma2(intact_rows, lade, ncols=1))
     return paths

@@ -105,12 +105,11 @@ def test_exact_and_differenced_derivatives_against_central_differences(cube):
     assert up[0] == pytest.approx(E * math.exp(0.03), rel=1e-3)
     assert down[0] == pytest.approx(E * math.exp(-0.03), rel=1e-3)
     assert up[1] == pytest.approx(nu, rel=1e-2) and down[1] == pytest.approx(nu, rel=1e-2)
-    # The same at +-20 % (rounding chaos measured up to 5.7e-4 of E there too) pins the
-    # exponent of E in Ebar_c, ln(E+ / E-) / 0.4, to 1 within 2e-3 / 0.4 = 0.5 %.
+    # The same at +-20 % (rounding chaos measured up to 5.7e-4 of E there too): together they
+    # pin the exponent of E in Ebar_c, ln(E+ / E-) / 0.4, to 1 within 2e-3 / 0.4 = 0.5 %.
     up20, down20 = (obj(ev.u + np.array([h, 0.0])).properties for h in (0.2, -0.2))
     assert up20[0] == pytest.approx(E * math.exp(0.2), rel=1e-3)
     assert down20[0] == pytest.approx(E * math.exp(-0.2), rel=1e-3)
-    assert math.log(up20[0] / down20[0]) / 0.4 == pytest.approx(1.0, abs=5e-3)
     fd = central(0)
     assert d["E_GPa"]["Ebar_c"] == pytest.approx(E, rel=1e-12)
     assert fd[0] == pytest.approx(E * math.sinh(0.03) / 0.03, rel=1e-3 / math.tanh(0.03))

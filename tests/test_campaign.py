@@ -331,6 +331,8 @@ def test_sigma_I_between_intact_tests_not_bridged_nor_extrapolated(tiny):
     at = table._interpolator(rows, step_MPa=2.0)
     assert at(2.0, 1.0) == 6.0 and at(3.25, 1.0) == 5.25 and at(1.0, 1.0) == 5.0
     assert at(0.5, 1.0) is None and at(3.6, 1.0) is None and at(2.0, 2.0) is None  # outside, or another sigma_3
+    dup = table._interpolator(rows[:1] + rows, step_MPa=2.0)  # two tests at one sigma_2: no line through them
+    assert dup(1.0, 1.0) is None and dup(2.0, 1.0) == 6.0
     assert table._interpolator(rows, step_MPa=1.5)(2.0, 1.0) is None and table._interpolator(rows, 1.5)(3.2, 1.0) == pytest.approx(5.6)
     plan, d, r = tiny
     results = [json.loads(f.read_text()) for f in sorted((r.table.parent / manifest.RESULTS).glob("*.json"))]
@@ -339,6 +341,19 @@ def test_sigma_I_between_intact_tests_not_bridged_nor_extrapolated(tiny):
     stronger = dict(results[j], summary={**results[j]["summary"], "peak_MPa": intact_biax["summary"]["peak_MPa"] * 1.01})
     w = next(w for w in table.build(results[:j] + [stronger] + results[j + 1:], plan) if w["key"] == stronger["key"])
     assert w["sigma_I_source"] == "lade" and w["sigma_I_MPa"] > w["sigma2_MPa"]
+    # Only intact strengths serve: with the intact polyaxial tests not at their peak, 3 are left
+    # (the UCS, triaxial and biaxial tests), too few for Lade (4: more than its 2 coefficients
+    # + 1): that row fails, said, and nothing crashes.
+    def changed(x):
+        if x["key"] == stronger["key"]:
+            return stronger
+        if x["spec"]["block"] == INTACT and x["spec"]["kind"] == "polyaxial":
+            return dict(x, summary={**x["summary"], "peak_reached": False})
+        return x
+    rows = table.build([changed(x) for x in results], plan)
+    assert sum(w["system"] == INTACT and w["peak_reached"] is not False for w in rows) == 3
+    w = next(w for w in rows if w["key"] == stronger["key"])
+    assert w["status"] == "failed" and "fewer than 4 intact tests" in w["cause"]
 
 
 def test_a_peak_below_sigma2_is_a_failed_row_not_a_broken_table(tiny, tmp_path):
@@ -349,11 +364,15 @@ def test_a_peak_below_sigma2_is_a_failed_row_not_a_broken_table(tiny, tmp_path):
     results = [json.loads(f.read_text()) for f in sorted((r.table.parent / manifest.RESULTS).glob("*.json"))]
     j = next(n for n, x in enumerate(results) if x["spec"]["block"] == SYSTEM and x["spec"]["kind"] == "triaxial")
     weak = dict(results[j], summary={**results[j]["summary"], "peak_MPa": results[j]["spec"]["sigma2_MPa"] * 0.99})
-    rows = table.build(results[:j] + [weak] + results[j + 1:], plan)
-    w = next(w for w in rows if w["key"] == weak["key"])
-    assert w["status"] == "failed" and w["sigma1_MPa"] == "" and "below sigma_2" in w["cause"]
+    b = next(n for n, x in enumerate(results) if x["spec"]["block"] == SYSTEM and x["spec"]["kind"] == "biaxial")
+    weak_b = dict(results[b], summary={**results[b]["summary"], "peak_MPa": results[b]["spec"]["sigma3_MPa"] * 0.99})
+    changed = {j: weak, b: weak_b}
+    rows = table.build([changed.get(n, x) for n, x in enumerate(results)], plan)
+    for bad, name in ((weak, "below sigma_2"), (weak_b, "below sigma_3")):
+        w = next(w for w in rows if w["key"] == bad["key"])
+        assert w["status"] == "failed" and w["sigma1_MPa"] == "" and name in w["cause"], w
     data = cdata.load(table.write(tmp_path / "t.csv", rows))
-    assert data.n == len(rows) - 1 and len(data.left_out) == 1
+    assert data.n == len(rows) - 2 and len(data.left_out) == 2
 
 
 def test_capped_and_blocked_rows_stay_in_the_table_with_their_cause(tiny, tmp_path):
@@ -510,14 +529,16 @@ def test_a_folder_computed_in_another_environment_is_refused_unless_mixed(tiny, 
 
     plan, d, r = tiny
     here = environment()
-    reordered = {**here, "xla_flags": " ".join(reversed(here["xla_flags"].split()))}
-    assert len(here["xla_flags"].split()) > 1 and reordered != here  # jaxdem's two defaults at least
     other = {**here, "xla_flags": here["xla_flags"] + " --xla_cpu_use_thunk_runtime=false"}
     out = tmp_path / "camp"
     shutil.copytree(r.table.parent, out)
     m = json.loads((out / manifest.MANIFEST).read_text())
     assert m["environment"] == here
-    assert manifest.check_environment(out, {"w": reordered}) == reordered
+    two, reordered = ({**here, "xla_flags": f} for f in ("--xla_a=1 --xla_b", "--xla_b=true  --xla_a=1"))
+    (out / manifest.MANIFEST).write_text(json.dumps({**m, "environment": two}))
+    assert manifest.check_environment(out, {"w": reordered}) == reordered  # the same flags in another order
+    with pytest.raises(ValueError, match="computed in another environment"):
+        manifest.check_environment(out, {"w": {**here, "xla_flags": "--xla_a=2 --xla_b"}})
     (out / manifest.MANIFEST).write_text(json.dumps({**m, "environment": other}))
     with pytest.raises(ValueError, match="computed in another environment") as e:
         run_campaign(plan, MicroParams(), out, client, progress=False)
@@ -545,4 +566,4 @@ def test_a_folder_computed_in_another_environment_is_refused_unless_mixed(tiny, 
     assert manifest.check_environment(out, {"w": here}, mix=True) == here
     with pytest.raises(ValueError, match="2 different environments"):
         manifest.check_environment(tmp_path / "empty", {"a": here, "b": other})
-    assert manifest.check_environment(tmp_path / "empty", {"a": here, "b": reordered}) in (here, reordered)
+    assert manifest.check_environment(tmp_path / "empty", {"a": two, "b": reordered}) in (two, reordered)

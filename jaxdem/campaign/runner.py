@@ -277,8 +277,8 @@ def run_campaign(plan: Plan, params: MicroParams, out, client, params_source: st
     check_workers(client)
     env = manifest.check_environment(out, client.run(environment), mix=mix_environments)
     # The manifest names the one environment the folder's results were computed in (None:
-    # several): those recorded so far, plus those of the results this run computes.
-    envs = {environment_id(e): e for e in manifest.recorded_environments(out)} or {environment_id(env): env}
+    # several, or none recorded yet): those recorded so far, plus those of the results this run computes.
+    envs = {environment_id(e): e for e in manifest.recorded_environments(out)}  # none: null until a result
     warned = False
     if scheduler_queues(client):
         print("campaign: this scheduler queues root-ish tasks (distributed.scheduler.worker-saturation is finite): "

@@ -17,9 +17,10 @@ jointed row, the intact test at the same (sigma_2, sigma_3) where the plan has o
 the row's sigma_2 lies between two intact tests at its sigma_3 no more than a plan step
 apart in sigma_2 (the intact biaxial test counts, at sigma_2 = its strength), the straight
 line between them ("interpolated": the jointed biaxial rows, whose sigma_2 is their own
-strength); else Modified Lade fitted to the intact tests ("lade"). docs/model.md §12.2
-says why interpolation first: Lade's fit to the simulated intact block is off by up to 8 %
-along a sigma_3, more than the interpolation's error between tests one step apart.
+strength); else Modified Lade fitted to the intact tests ("lade"). Why the line first:
+docs/database.md, "The table". Only intact rows that are strengths (``criteria.data.is_strength``)
+serve. A done test whose peak is below its confinement (sigma_2; a biaxial test's sigma_3)
+is a failed row: no strength datum.
 """
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from criteria import data as cdata
 from criteria.data import COLUMNS
 from criteria.plan import sigma2_values
 from jaxdem.campaign import manifest
@@ -44,10 +46,10 @@ LADE_STARTS = 4
 
 
 def lade_min_tests() -> int:
-    """The fewest intact tests Modified Lade can be fitted to (more than its coefficients + 1)."""
-    from criteria import intact
+    """The fewest intact tests Modified Lade can be fitted to (``criteria.fit.min_tests``)."""
+    from criteria import fit, intact
 
-    return intact.CRITERIA["lade"].m + 2
+    return fit.min_tests(intact.CRITERIA["lade"].m)
 
 
 def _lade(intact_rows):
@@ -55,7 +57,7 @@ def _lade(intact_rows):
     intact rows, or None with fewer than ``lade_min_tests()`` of them."""
     if len(intact_rows) < lade_min_tests():
         return None
-    from criteria import data as cdata, fit, intact
+    from criteria import fit, intact
 
     s = np.array([[r["sigma1_MPa"], r["sigma2_MPa"], r["sigma3_MPa"]] for r in intact_rows]) * 1e6
     d = cdata.make(s[:, 0], s[:, 1], s[:, 2], source="campaign intact tests")
@@ -78,7 +80,7 @@ def _interpolator(intact_rows, step_MPa: float):
             return None
         j = min(max(int(np.searchsorted(g[:, 0], s2)), 1), len(g) - 1)
         (x0, y0), (x1, y1) = g[j - 1], g[j]
-        if x1 - x0 > step_MPa * (1 + 1e-9):
+        if not 0 < x1 - x0 <= step_MPa * (1 + 1e-9):  # a gap (a test missing), or two tests at one sigma_2
             return None
         return float(y0 + (y1 - y0) * (s2 - x0) / (x1 - x0))
     return at
@@ -118,9 +120,11 @@ def build(results: list[dict], plan: Plan, so_far: bool = False) -> list[dict]:
             row.update(sigma1_MPa=peak, sigma2_MPa=peak if s["kind"] == "biaxial" else s["sigma2_MPa"],
                        peak_reached=summ.get("peak_reached"), end_reason=summ.get("end_reason"),
                        F11=summ.get("F11", 0.0), F22=summ.get("F22", 0.0), F33=summ.get("F33", 0.0))
-            if s["kind"] != "biaxial" and peak < s["sigma2_MPa"]:  # no strength above sigma_2: not a data point
-                row.update(status="failed", sigma1_MPa="", cause=f"peak sigma_1 {peak:.6g} MPa below sigma_2 "
-                           f"{s['sigma2_MPa']:.6g} MPa: the block had no strength left above its sigma_2")
+            floor, name = (s["sigma3_MPa"], "sigma_3") if s["kind"] == "biaxial" else (s["sigma2_MPa"], "sigma_2")
+            if peak < floor:  # no strength above the confinement: not a data point
+                row.update(status="failed", sigma1_MPa="", sigma2_MPa="" if s["kind"] == "biaxial" else floor,
+                           cause=f"peak sigma_1 {peak:.6g} MPa below {name} {floor:.6g} MPa: the block had no "
+                                 f"strength left above its {name} (final: the result file says done)")
         rows.append(row)
         if r["status"] == "done" and s["kind"] == "biaxial" and sigma_c is not None:
             n = len(sigma2_values(s["sigma3_MPa"], summ["peak_MPa"], sigma_c, plan.sigma2_step_fraction))
@@ -129,7 +133,7 @@ def build(results: list[dict], plan: Plan, so_far: bool = False) -> list[dict]:
                              "status": "capped", "sigma3_MPa": s["sigma3_MPa"],
                              "cause": f"plan.max_sigma2_steps = {plan.max_sigma2_steps}: {n} tests lie under "
                                       f"this biaxial strength, the first {plan.max_sigma2_steps} were run"})
-    intact_done = [w for w in rows if w["status"] == "done" and w["system"] == INTACT]
+    intact_done = [w for w in rows if w["system"] == INTACT and cdata.is_strength(w["status"], _cell(w["peak_reached"]))]
     exact = {(w["sigma2_MPa"], w["sigma3_MPa"]): w["sigma1_MPa"] for w in intact_done if w["test"] != "biaxial"}
     between = _interpolator(intact_done, plan.sigma2_step_fraction * sigma_c) if sigma_c is not None else None
     lade = None
