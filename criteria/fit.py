@@ -42,16 +42,36 @@ __all__ = [
 FLAT_CONDITION = 1e10  # condition number of the column-scaled Jacobian above which a direction counts as flat
 
 
-def _jit_on_arrays(f):
-    """jax.jit of f(x, data) that sees only the data's arrays: a StrengthData's labels (system,
-    source, left_out) are static pytree fields, so each table or subset with other labels but
-    the same shapes would compile the fit again (one program per cross-validation training set)."""
+ROW_BLOCK = 32  # compiled fits see the rows padded to a multiple of this
+
+
+def padded_rows(n: int) -> int:
+    """The number of rows a compiled fit sees for n tests: n rounded up to a multiple of ``ROW_BLOCK``."""
+    return max(ROW_BLOCK, -(-int(n) // ROW_BLOCK) * ROW_BLOCK)
+
+
+def _jit_on_arrays(f, per_row: bool = False):
+    """jax.jit of ``f(x, data, weight)``, called as ``call(x, data)``.
+
+    The program sees only the data's arrays (a StrengthData's labels are static fields: each
+    table or subset with other labels would compile again), and those padded to
+    ``padded_rows(n)`` rows by repeating the last test with weight 0, so that tables of nearby
+    sizes share one program: the cross-validation training sets, a campaign table as it
+    grows, the many small tables of a session. f weights every sum over rows by ``weight``
+    (a padded row counts for nothing); per_row: f returns arrays over rows first (a
+    prediction, a Jacobian), cut back to the n tests."""
     jf = jax.jit(f)
 
     def call(x, data):
+        n = int(np.shape(data.sigma1)[0])
+        pad = padded_rows(n) - n
         if isinstance(data, StrengthData):
             data = data.replace(system=(), source="", left_out=())
-        return jf(x, data)
+        data = jax.tree_util.tree_map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]), data)
+        weight = jnp.concatenate([jnp.ones(n), jnp.zeros(pad)])
+        out = jf(x, data, weight)
+        return jax.tree_util.tree_map(lambda a: a[:n], out) if per_row else out
+    call.jitted = jf  # its cache counts the programs compiled
     return call
 
 
@@ -79,7 +99,7 @@ def rmse(observed, predicted) -> jax.Array:
 
 @functools.lru_cache(maxsize=64)
 def _jacobian_fn(criterion: Criterion):
-    return _jit_on_arrays(lambda t, d: (criterion.predict(t, d), jax.jacfwd(criterion.predict)(t, d)))
+    return _jit_on_arrays(lambda t, d, w: (criterion.predict(t, d), jax.jacfwd(criterion.predict)(t, d)), per_row=True)
 
 
 def standard_errors(criterion: Criterion, theta, data) -> tuple[np.ndarray, float]:
@@ -191,10 +211,11 @@ def _check(criterion: Criterion, data) -> None:
 
 
 def _loss_fn(criterion: Criterion):
-    def loss(u, data):
+    def loss(u, data, w):
         r = criterion.predict(criterion.from_unbounded(u), data) - data.sigma1
-        st = jnp.sum((data.sigma1 - jnp.mean(data.sigma1)) ** 2)
-        return jnp.sum(r**2) / jnp.where(st > 0, st, 1.0)
+        mean = jnp.sum(w * data.sigma1) / jnp.sum(w)
+        st = jnp.sum(w * (data.sigma1 - mean) ** 2)
+        return jnp.sum(w * r**2) / jnp.where(st > 0, st, 1.0)
     return loss
 
 
@@ -204,7 +225,7 @@ def _gd_runner(criterion: Criterion, steps: int, polish: int, learning_rate: flo
     vg = jax.value_and_grad(loss)
     adam = optax.adam(optax.exponential_decay(learning_rate, steps, 1e-2))
 
-    def run_adam(u, data):
+    def run_adam(u, data, w):
         hist0 = jnp.full(steps, jnp.nan)
 
         def cond(c):
@@ -213,7 +234,7 @@ def _gd_runner(criterion: Criterion, steps: int, polish: int, learning_rate: flo
 
         def body(c):
             i, u, st, hist, _ = c
-            v, g = vg(u, data)
+            v, g = vg(u, data, w)
             upd, st = adam.update(g, st, u)
             return i + 1, optax.apply_updates(u, upd), st, hist.at[i].set(v), jnp.linalg.norm(g)
 
@@ -222,8 +243,8 @@ def _gd_runner(criterion: Criterion, steps: int, polish: int, learning_rate: flo
 
     lbfgs = optax.lbfgs(linesearch=optax.scale_by_backtracking_linesearch(max_backtracking_steps=20, store_grad=True))
 
-    def run_lbfgs(u, data):
-        f = lambda x: loss(x, data)  # noqa: E731
+    def run_lbfgs(u, data, w):
+        f = lambda x: loss(x, data, w)  # noqa: E731
         vgs = optax.value_and_grad_from_state(f)
         hist0 = jnp.full(polish, jnp.nan)
 
@@ -242,17 +263,17 @@ def _gd_runner(criterion: Criterion, steps: int, polish: int, learning_rate: flo
         i, u, _, hist, _ = jax.lax.while_loop(cond, body, (0, u, lbfgs.init(u), hist0, jnp.inf))
         return u, hist, i
 
-    def run(theta0, data):
+    def run(theta0, data, w):
         u0 = criterion.to_unbounded(theta0)
-        u, h1, i1 = run_adam(u0, data)
+        u, h1, i1 = run_adam(u0, data, w)
         if polish > 0:
-            u, h2, i2 = run_lbfgs(u, data)
+            u, h2, i2 = run_lbfgs(u, data, w)
         else:
             h2, i2 = jnp.zeros(0), 0 * i1
-        v, g = vg(u, data)
+        v, g = vg(u, data, w)
         return criterion.from_unbounded(u), v, jnp.linalg.norm(g), h1, h2, i1, i2
 
-    return _jit_on_arrays(jax.vmap(run, in_axes=(0, None)))
+    return _jit_on_arrays(jax.vmap(run, in_axes=(0, None, None)))
 
 
 def _starts(criterion: Criterion, data, starts: int, seed: int, init) -> np.ndarray:
@@ -314,15 +335,15 @@ def _grid_runner(criterion: Criterion, sizes: tuple[int, ...], chunk: int):
     total = int(np.prod(sizes))
     nchunks = -(-total // chunk)
 
-    def sse_of(theta, data):
-        return jnp.sum((criterion.predict(theta, data) - data.sigma1) ** 2)
+    def sse_of(theta, data, w):
+        return jnp.sum(w * (criterion.predict(theta, data) - data.sigma1) ** 2)
 
-    def run(axes, data):
+    def run(axes, data, w):
         def one(c):
             idx = jnp.minimum(c * chunk + jnp.arange(chunk), total - 1)
             ix = jnp.unravel_index(idx, sizes)
             theta = jnp.stack([a[i] for a, i in zip(axes, ix)], axis=-1)
-            return jax.vmap(sse_of, in_axes=(0, None))(theta, data)
+            return jax.vmap(sse_of, in_axes=(0, None, None))(theta, data, w)
 
         out = jax.lax.map(one, jnp.arange(nchunks)).reshape(-1)[:total]
         return jnp.where(jnp.isfinite(out), out, jnp.inf)
@@ -333,7 +354,7 @@ def _grid_runner(criterion: Criterion, sizes: tuple[int, ...], chunk: int):
 def _grid_sse(criterion: Criterion, axes, data, chunk: int | None) -> np.ndarray:
     sizes = tuple(len(a) for a in axes)
     if chunk is None:
-        chunk = max(256, min(int(np.prod(sizes)), (1 << 21) // max(data.n, 1)))
+        chunk = max(256, min(int(np.prod(sizes)), (1 << 21) // padded_rows(data.n)))
     run = _grid_runner(criterion, sizes, int(chunk))
     return np.asarray(run(tuple(jnp.asarray(a, dtype=float) for a in axes), data)).reshape(sizes)
 

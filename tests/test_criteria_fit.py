@@ -82,6 +82,28 @@ def test_transforms_invert_and_respect_bounds():
     assert np.all(t[:, 0] > 0) and np.all((t[:, 1] >= 0) & (t[:, 1] <= 2)) and np.all(t[:, 2] < 1)
 
 
+def test_tables_of_nearby_sizes_share_one_compiled_fit_and_padding_changes_nothing(db13):
+    """Tables of 33 and 50 tests (both padded to 64 rows) run one compiled gradient descent;
+    the fit of each equals the SSE and adjusted R^2 recomputed on its own rows (the padded
+    rows weigh nothing), and its per-row outputs have its own n rows."""
+    c = rockmass.CRITERIA["eq13"]
+    run = fit._gd_runner(c, 300, 20, 0.05, 1e-9)
+    before = run.jitted._cache_size()
+    for n in (33, 50):
+        d = db13.take(np.arange(n))
+        r = fit.fit_gd(c, d, starts=2, steps=300, polish=20)
+        pred = np.asarray(c.predict(jnp.asarray(r.theta), d))
+        obs = np.asarray(d.sigma1)
+        assert r.sse == pytest.approx(float(np.sum((pred - obs) ** 2)), rel=1e-12)
+        assert r.r2 == pytest.approx(float(fit.adjusted_r2(obs, pred, 3)), rel=1e-12)
+        assert r.n == n and fit.padded_rows(n) == 64
+        jac_pred, J = fit._jacobian_fn(c)(jnp.asarray(r.theta), d)
+        assert J.shape == (n, 3)
+        np.testing.assert_allclose(np.asarray(jac_pred), pred, rtol=1e-12)
+    assert run.jitted._cache_size() - before == 1
+    assert [fit.padded_rows(n) for n in (1, 32, 33, 64, 65)] == [32, 32, 64, 64, 96]
+
+
 def test_grid_search_matches_brute_force_and_is_independent_of_chunking(db13):
     c = rockmass.CRITERIA["eq13"]
     axes = (np.linspace(0.5, 0.8, 7), np.linspace(2.0, 4.0, 5), np.linspace(0.4, 0.8, 6))
