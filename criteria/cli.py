@@ -73,6 +73,9 @@ def _parser() -> argparse.ArgumentParser:
     cv.add_argument("--starts", type=_positive(int), default=8, help="gradient-descent starting points")
     cv.add_argument("--drop-small", action="store_true",
                     help="keep systems with one row in every training set instead of refusing the table")
+    cv.add_argument("--biaxial", choices=("solved", "measured"), default="solved",
+                    help="held-out biaxial rows (sigma_1 = sigma_2): their strength solved for from sigma_3 "
+                    "and F with the table's intact rows (default), or predicted at their measured sigma_2")
     cv.add_argument("--seed", type=int, default=0)
     cv.add_argument("--json", action="store_true")
     fg = sub.add_parser("figures", help="the database figures (fits, S_r, cross-validation, intact) of TABLE")
@@ -142,7 +145,8 @@ def _crossval(a) -> int:
     from criteria import database
 
     data = cdata.load(a.data)
-    cvs = [database.crossval(data, name, starts=a.starts, seed=a.seed, drop_small=a.drop_small)
+    cvs = [database.crossval(data, name, starts=a.starts, seed=a.seed, drop_small=a.drop_small,
+                              biaxial=a.biaxial)
            for name in database.resolve_criteria(a.criterion)]
     if a.json:
         obj = [cv.to_json() for cv in cvs]

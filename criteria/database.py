@@ -34,9 +34,10 @@ import numpy as np
 from criteria import data as cdata
 from criteria import fit, rockmass
 from criteria.fit import FitResult, adjusted_r2
+from criteria.plan import SIGMA2_STEP
 
 __all__ = ["COMMITTED_TABLE", "RESOLUTION_TABLE", "CRITERIA_ORDER", "jointed", "CriterionFit", "fit_all",
-           "Fold", "CrossVal", "crossval", "determined", "TableInfo", "table_info", "resolve_criteria"]
+           "Fold", "CrossVal", "crossval", "solve_biaxial", "intact_strength_of", "determined", "TableInfo", "table_info", "resolve_criteria"]
 
 _ROOT = Path(__file__).resolve().parents[1]
 COMMITTED_TABLE = _ROOT / "data" / "database" / "database.csv"  # the campaign's --out folder, committed
@@ -227,11 +228,14 @@ class Fold:
     r2: float  # 1 - SSE/SST over the held-out rows (the adjusted R^2 with m = 0)
     observed_MPa: np.ndarray
     predicted_MPa: np.ndarray
+    n_biaxial: int = 0         # held-out biaxial rows (sigma_1 = sigma_2)
+    n_biaxial_solved: int = 0  # of them, predicted from sigma_3 and F alone (``solve_biaxial``)
 
     def to_json(self) -> dict[str, Any]:
         return {"system": self.system, "n_train": self.n_train, "n_test": self.n_test,
                 "params": self.params if self.determined else None, "determined": self.determined,
-                "reason": self.reason or None, "train_r2": self.train_r2, "rmse_MPa": self.rmse_MPa, "r2": self.r2}
+                "reason": self.reason or None, "train_r2": self.train_r2, "rmse_MPa": self.rmse_MPa, "r2": self.r2,
+                "n_biaxial": self.n_biaxial, "n_biaxial_solved": self.n_biaxial_solved}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -244,9 +248,12 @@ class CrossVal:
     rmse_MPa: float  # over every held-out prediction
     r2: float
     not_held_out: tuple[str, ...] = ()  # systems with too few rows to score (drop_small=True)
+    biaxial: str = "solved"  # how held-out biaxial rows were predicted (``crossval``)
 
     def to_json(self) -> dict[str, Any]:
         return {"criterion": self.criterion, "table": self.source, "rmse_MPa": self.rmse_MPa, "r2": self.r2,
+                "biaxial": self.biaxial, "n_biaxial": sum(f.n_biaxial for f in self.folds),
+                "n_biaxial_solved": sum(f.n_biaxial_solved for f in self.folds),
                 "folds": [f.to_json() for f in self.folds], "not_held_out": list(self.not_held_out),
                 "undetermined_folds": [f.system for f in self.folds if not f.determined]}
 
@@ -255,6 +262,11 @@ class CrossVal:
         out = [f"{self.criterion}: leave-one-joint-system-out over {len(self.folds)} systems: " + (
             f"RMSE = {self.rmse_MPa:.3f} MPa, R^2 = {self.r2:.4f} (every held-out prediction)" if fitted
             else "no fold could be fitted")]
+        nb, ns = sum(f.n_biaxial for f in self.folds), sum(f.n_biaxial_solved for f in self.folds)
+        if nb:
+            out.append(f"  held-out biaxial rows: {ns} of {nb} predicted from sigma_3 and F alone (their strength "
+                       f"solved for), {nb - ns} at their measured sigma_2" + (
+                           "" if self.biaxial == "solved" else " (asked for)"))
         for f in self.folds:
             if f.theta is None:
                 out.append(f"  held out {f.system:15s} n = {f.n_test:3d}: not fitted: {f.reason}")
@@ -279,13 +291,77 @@ def _neutral(db: cdata.StrengthData, train: np.ndarray) -> cdata.StrengthData:
                       F33=jnp.asarray(w(db.F33, 0.0)))
 
 
+def intact_strength_of(data: cdata.StrengthData, step: float = SIGMA2_STEP):
+    """sigma_I(sigma_2, sigma_3) in Pa from the table's intact rows, by the campaign table's own
+    rule (``jaxdem.campaign.table.intact_strength``: the line between the bracketing intact
+    tests at that sigma_3, at most ``step`` x sigma_c apart, else Modified Lade fitted to
+    them): a function (s2, s3) -> Pa or None, or None where the table has no intact rows."""
+    from jaxdem.campaign.table import intact_strength
+
+    mask = ~is_jointed(data)
+    if not mask.any():
+        return None
+    rows = [{"sigma1_MPa": a / 1e6, "sigma2_MPa": b / 1e6, "sigma3_MPa": c / 1e6}
+            for a, b, c in zip(*(np.asarray(x)[mask] for x in (data.sigma1, data.sigma2, data.sigma3)))]
+    at = intact_strength(rows, step * float(np.asarray(data.sigma_c)[mask][0]) / 1e6)
+
+    def sigma_I(s2: float, s3: float):
+        v, _ = at(s2 / 1e6, s3 / 1e6)
+        return None if v is None else v * 1e6
+    return sigma_I
+
+
+def solve_biaxial(criterion, theta, rows: cdata.StrengthData, sigma_I_at, iterations: int = 100,
+                  rtol: float = 1e-10) -> np.ndarray:
+    """The strengths (Pa) the criterion predicts for biaxial rows (sigma_1 = sigma_2 = s) from their
+    sigma_3, F and sigma_c alone: the root of h(s) = g(s) - s, g(s) = sigma_J(theta; sigma_2 = s,
+    sigma_3, sigma_I(s, sigma_3)), by the secant method from s0 = the intact strength at
+    sigma_2 = sigma_3 and s1 = g(s0), s kept >= sigma_3 (a biaxial strength is above its
+    confinement). sigma_I_at: (s2, s3) -> Pa or None. NaN for a row whose sigma_I is unknown
+    along the way or where |h| does not fall to rtol x s."""
+    s3 = np.asarray(rows.sigma3, dtype=float)
+    predict = fit.predict_fn(criterion)
+    theta = jnp.asarray(theta)
+
+    def g(s):
+        i = np.array([np.nan if v is None else v for v in (sigma_I_at(float(a), float(b)) for a, b in zip(s, s3))])
+        ok = np.isfinite(i) & np.isfinite(s)
+        safe = np.where(ok, s, s3)
+        out = np.asarray(predict(theta, rows.replace(sigma1=safe, sigma2=safe, sigma_I=np.where(ok, i, 1.0))))
+        return np.where(ok, out, np.nan)
+
+    x0 = np.array([np.nan if v is None else v for v in (sigma_I_at(float(b), float(b)) for b in s3)])
+    h0 = g(x0) - x0
+    x1 = np.maximum(x0 + h0, s3)
+    for _ in range(iterations):
+        h1 = g(x1) - x1
+        done = np.abs(h1) <= rtol * np.abs(x1)
+        if np.all(done | ~np.isfinite(h1)):
+            break
+        dh = h1 - h0
+        step = np.where(dh != 0, h1 * (x1 - x0) / np.where(dh != 0, dh, 1.0), 0.0)
+        x0, h0 = x1, h1
+        x1 = np.where(done, x1, np.maximum(x1 - step, s3))
+    h1 = g(x1) - x1
+    return np.where(np.abs(h1) <= rtol * np.abs(x1), x1, np.nan)
+
+
 def crossval(data: cdata.StrengthData, criterion: str = "eq13", starts: int = 8, steps: int = 1500,
-             polish: int = 100, seed: int = 0, drop_small: bool = False) -> CrossVal:
+             polish: int = 100, seed: int = 0, drop_small: bool = False, biaxial: str = "solved") -> CrossVal:
     """Leave-one-joint-system-out: for each system, fit ``criterion`` by gradient descent on the
     other systems' rows and predict the held-out rows (RMSE in MPa and R^2 per system, and over
     every held-out prediction). A system with one row has no R^2: ValueError, or with
-    drop_small=True it stays in every training set and is listed in ``not_held_out``."""
+    drop_small=True it stays in every training set and is listed in ``not_held_out``.
+
+    A biaxial row's sigma_2 is its own strength (sigma_1 = sigma_2), and its sigma_I depends on
+    it. biaxial="solved" (default) predicts a held-out biaxial row from its sigma_3 and F alone
+    (``solve_biaxial``, sigma_I from the table's intact rows by the table's rule,
+    ``intact_strength_of``), where the intact rows allow; the others, and every one with
+    biaxial="measured", at their measured sigma_2 and sigma_I."""
+    if biaxial not in ("solved", "measured"):
+        raise ValueError(f"crossval: biaxial = {biaxial!r} must be 'solved' or 'measured'")
     c = rockmass.CRITERIA[resolve_criteria(criterion)[0]]
+    sigma_I_at = intact_strength_of(data) if biaxial == "solved" else None
     db = jointed(data)
     if not db.system:
         raise ValueError(f"{data.source}: no system column: cross-validation needs each row's joint system")
@@ -302,6 +378,7 @@ def crossval(data: cdata.StrengthData, criterion: str = "eq13", starts: int = 8,
         raise ValueError(f"{data.source}: cross-validation needs at least 2 joint systems with 2 or more rows "
                          f"(the table has {', '.join(f'{s}: {counts[s]}' for s in systems)})")
     s1 = np.asarray(db.sigma1)
+    is_biaxial = s1 == np.asarray(db.sigma2)
     folds, obs_all, pred_all = [], [], []
     for s in held:
         test = label == s
@@ -315,11 +392,19 @@ def crossval(data: cdata.StrengthData, criterion: str = "eq13", starts: int = 8,
         masked = _neutral(db, train)
         r = fit.fit_gd(c, masked, starts=starts, steps=steps, polish=polish, seed=seed)
         ok, why, _ = determined(c, r.theta, masked, keep=train)
-        pred = np.asarray(c.predict(np.asarray(r.theta), db))
+        pred = np.array(c.predict(np.asarray(r.theta), db))  # a writable copy
         train_r2 = float(adjusted_r2(s1[train], pred[train], c.m))
+        bi = test & is_biaxial
+        n_solved = 0
+        if sigma_I_at is not None and bi.any():
+            solved = solve_biaxial(c, r.theta, db.take(bi), sigma_I_at)
+            put = np.flatnonzero(bi)[np.isfinite(solved)]
+            pred[put] = solved[np.isfinite(solved)]
+            n_solved = int(put.size)
         folds.append(Fold(s, n_train, int(test.sum()), r.theta, c.report(r.theta), ok, why, train_r2,
                           float(np.sqrt(np.mean((pred[test] - s1[test]) ** 2))) / 1e6,
-                          float(adjusted_r2(s1[test], pred[test], 0)), s1[test] / 1e6, pred[test] / 1e6))
+                          float(adjusted_r2(s1[test], pred[test], 0)), s1[test] / 1e6, pred[test] / 1e6,
+                          int(bi.sum()), n_solved))
         obs_all.append(s1[test])
         pred_all.append(pred[test])
     if obs_all:
@@ -327,7 +412,7 @@ def crossval(data: cdata.StrengthData, criterion: str = "eq13", starts: int = 8,
         total_rmse, total_r2 = float(np.sqrt(np.mean((p - o) ** 2))) / 1e6, float(adjusted_r2(o, p, 0))
     else:
         total_rmse = total_r2 = math.nan
-    return CrossVal(c.name, data.source, tuple(folds), total_rmse, total_r2, small)
+    return CrossVal(c.name, data.source, tuple(folds), total_rmse, total_r2, small, biaxial)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -67,10 +67,12 @@ def _jit_on_arrays(f, per_row: bool = False):
         pad = padded_rows(n) - n
         if isinstance(data, StrengthData):
             data = data.replace(system=(), source="", left_out=())
-        data = jax.tree_util.tree_map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]), data)
-        weight = jnp.concatenate([jnp.ones(n), jnp.zeros(pad)])
+        # padded in numpy: eager jnp ops here would cost more than the compiled fit's call
+        data = jax.tree_util.tree_map(lambda a: np.concatenate([a, np.repeat(a[-1:], pad, axis=0)]),
+                                      jax.tree_util.tree_map(np.asarray, data))
+        weight = np.concatenate([np.ones(n), np.zeros(pad)])
         out = jf(x, data, weight)
-        return jax.tree_util.tree_map(lambda a: a[:n], out) if per_row else out
+        return jax.tree_util.tree_map(lambda a: np.asarray(a)[:n], out) if per_row else out
     call.jitted = jf  # its cache counts the programs compiled
     return call
 
@@ -95,6 +97,12 @@ def adjusted_r2(observed, predicted, m: int) -> jax.Array:
 def rmse(observed, predicted) -> jax.Array:
     """Root-mean-square error, same unit as the inputs."""
     return jnp.sqrt(jnp.mean((jnp.asarray(predicted) - jnp.asarray(observed)) ** 2, axis=-1))
+
+
+@functools.lru_cache(maxsize=64)
+def predict_fn(criterion: Criterion):
+    """The criterion's predictions ``f(theta, data)`` (Pa, one per row), compiled once per padded length."""
+    return _jit_on_arrays(lambda t, d, w: criterion.predict(t, d), per_row=True)
 
 
 @functools.lru_cache(maxsize=64)

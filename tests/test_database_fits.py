@@ -304,3 +304,77 @@ def test_a_near_flat_direction_is_not_determined():
     assert not f13.determined and f13.condition < fit.FLAT_CONDITION
     assert "lambda, p not determined" in f13.reason and "standard error above 100" in f13.reason
     assert fits["eq14"].determined, fits["eq14"].reason
+
+
+def _biaxial_table(s3_fractions=(0.0, 0.2)):
+    """Intact tests along each sigma_3 (sigma_2 = sigma_3 + k 0.2 sigma_c below the biaxial
+    strength, and the biaxial test), Modified Lade's strengths; per system and sigma_3 two
+    polyaxial rows and a biaxial row whose strength s solves s = Eq. 13 (sigma_2 = s,
+    sigma_I = the line through the intact tests at s), by bisection on np.interp (the
+    independent reference); 24 jointed rows, as the other tables."""
+    i1, i2, i3, lines = [], [], [], {}
+    for a in s3_fractions:
+        s3 = a * SC
+        b = float(intact.modified_lade(0.0, s3, synthetic.PAPER_COHESION, synthetic.PAPER_PHI, biaxial=True))
+        s2 = [s3 + k * 0.2 * SC for k in range(10) if s3 + k * 0.2 * SC < b] + [b]
+        s1 = [float(_lade(x, s3)) for x in s2[:-1]] + [b]
+        i1 += s1
+        i2 += s2
+        i3 += [s3] * len(s2)
+        lines[s3] = (np.array(s2), np.array(s1))
+    j1, j2, j3, jI, idx = [], [], [], [], []
+    for i in range(len(SYSTEMS)):
+        for a in s3_fractions:
+            s3 = a * SC
+            for s2 in (s3, s3 + 0.1 * SC):
+                sI = float(_lade(s2, s3))
+                j1.append(float(rockmass.eq13(F[i, 1], F[i, 2], s2, s3, SC, *TRUE13, sigma_I=sI).sigma_J))
+                j2.append(s2), j3.append(s3), jI.append(sI), idx.append(i)
+            xs, ys = lines[s3]
+
+            def h(s):
+                return float(rockmass.eq13(F[i, 1], F[i, 2], s, s3, SC, *TRUE13, sigma_I=np.interp(s, xs, ys)).sigma_J) - s
+            lo, hi = s3, xs[-1]
+            assert h(lo) > 0 > h(hi)
+            for _ in range(200):
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if h(mid) > 0 else (lo, mid)
+            s = 0.5 * (lo + hi)
+            j1.append(s), j2.append(s), j3.append(s3), jI.append(float(np.interp(s, xs, ys))), idx.append(i)
+    idx = np.array(idx)
+    ni = len(i1)
+    zero = np.zeros(ni)
+    return cdata.make(np.r_[i1, j1], np.r_[i2, j2], np.r_[i3, j3], np.r_[i1, jI], SC, np.r_[zero, F[idx, 0]],
+                      np.r_[zero, F[idx, 1]], np.r_[zero, F[idx, 2]],
+                      system=[""] * ni + [SYSTEMS[i] for i in idx], source="synthetic biaxial")
+
+
+def test_held_out_biaxial_rows_are_predicted_from_sigma3_and_F_alone():
+    """The crossval's biaxial rows: their strength solved for (secant, with the table's own
+    sigma_I rule over the intact rows) equals the bisection's on noise-free data, whatever
+    the rows' measured sigma_1 and sigma_2 say; every fold predicts its held-out system
+    exactly either way, and the report counts the rows solved."""
+    d = _biaxial_table()
+    jointed = database.jointed(d)
+    assert jointed.n == 24
+    bi = np.asarray(jointed.sigma1) == np.asarray(jointed.sigma2)
+    assert bi.sum() == 8
+    sigma_I_at = database.intact_strength_of(d)
+    rows = jointed.take(bi)
+    c = rockmass.CRITERIA["eq13"]
+    garbage = rows.replace(sigma1=np.full(8, 1e9), sigma2=np.full(8, 1e9), sigma_I=np.full(8, 1.0))
+    got = database.solve_biaxial(c, TRUE13, garbage, sigma_I_at)
+    np.testing.assert_allclose(got, np.asarray(rows.sigma1), rtol=1e-9)
+    # The measured-sigma_2 prediction differs off the truth: at other coefficients the two disagree.
+    off = TRUE13 * np.array([1.1, 0.9, 1.0])
+    solved = database.solve_biaxial(c, off, rows, sigma_I_at)
+    at_measured = np.asarray(c.predict(off, rows))
+    assert np.all(np.isfinite(solved)) and np.max(np.abs(solved - at_measured)) > 1e-3 * SC
+    for mode, n_solved in (("solved", 8), ("measured", 0)):
+        cv = database.crossval(d, "eq13", biaxial=mode)
+        assert sum(f.n_biaxial for f in cv.folds) == 8 and sum(f.n_biaxial_solved for f in cv.folds) == n_solved
+        for f in cv.folds:
+            np.testing.assert_allclose(f.predicted_MPa, f.observed_MPa, rtol=1e-6)
+        assert cv.to_json()["n_biaxial_solved"] == n_solved
+    with pytest.raises(ValueError, match="biaxial = 'both'"):
+        database.crossval(d, "eq13", biaxial="both")

@@ -86,6 +86,25 @@ def _interpolator(intact_rows, step_MPa: float):
     return at
 
 
+def intact_strength(intact_rows, step_MPa: float):
+    """The table's rule for sigma_I where no intact test sits at a row's stresses, as a function
+    ``at(sigma_2, sigma_3) -> (MPa, source)``: the line between the bracketing intact tests
+    ("interpolated", ``_interpolator``), else Modified Lade fitted to the intact rows ("lade",
+    fitted at the first need); ``(None, None)`` where neither serves (no bracketing pair, and
+    fewer than ``lade_min_tests()`` intact tests). step_MPa <= 0: Lade only."""
+    between = _interpolator(intact_rows, step_MPa)
+    lade = []
+
+    def at(s2: float, s3: float):
+        v = between(s2, s3)
+        if v is not None:
+            return v, "interpolated"
+        if not lade:
+            lade.append(_lade(intact_rows))
+        return (None, None) if lade[0] is None else (lade[0](s2, s3), "lade")
+    return at
+
+
 def _order(plan: Plan, r: dict):
     s = r.get("spec") or r
     step = s["step"]
@@ -135,8 +154,7 @@ def build(results: list[dict], plan: Plan, so_far: bool = False) -> list[dict]:
                                       f"this biaxial strength, the first {plan.max_sigma2_steps} were run"})
     intact_done = [w for w in rows if w["system"] == INTACT and cdata.is_strength(w["status"], _cell(w["peak_reached"]))]
     exact = {(w["sigma2_MPa"], w["sigma3_MPa"]): w["sigma1_MPa"] for w in intact_done if w["test"] != "biaxial"}
-    between = _interpolator(intact_done, plan.sigma2_step_fraction * sigma_c) if sigma_c is not None else None
-    lade = None
+    sigma_I_at = intact_strength(intact_done, plan.sigma2_step_fraction * sigma_c if sigma_c is not None else 0.0)
     for w in rows:
         if w["status"] != "done":
             continue
@@ -144,18 +162,16 @@ def build(results: list[dict], plan: Plan, so_far: bool = False) -> list[dict]:
             w.update(sigma_I_MPa=w["sigma1_MPa"], sigma_I_source="self")
         elif (w["sigma2_MPa"], w["sigma3_MPa"]) in exact and w["test"] != "biaxial":
             w.update(sigma_I_MPa=exact[(w["sigma2_MPa"], w["sigma3_MPa"])], sigma_I_source="test")
-        elif between is not None and (s_I := between(w["sigma2_MPa"], w["sigma3_MPa"])) is not None:
-            w.update(sigma_I_MPa=s_I, sigma_I_source="interpolated")
         else:
-            lade = _lade(intact_done) if lade is None else lade
-            if lade is None and so_far:
+            s_I, source = sigma_I_at(w["sigma2_MPa"], w["sigma3_MPa"])
+            if s_I is None and so_far:
                 w.update(status="waiting", cause=f"sigma_I: fewer than {lade_min_tests()} intact tests ended so "
                                                   "far to fit Modified Lade to")
-            elif lade is None:
+            elif s_I is None:
                 w.update(status="failed", cause=f"no sigma_I: fewer than {lade_min_tests()} intact tests ended to "
                                                 "fit Modified Lade to")
             else:
-                w.update(sigma_I_MPa=lade(w["sigma2_MPa"], w["sigma3_MPa"]), sigma_I_source="lade")
+                w.update(sigma_I_MPa=s_I, sigma_I_source=source)
     return rows
 
 
