@@ -295,7 +295,9 @@ def intact_strength_of(data: cdata.StrengthData, step: float = SIGMA2_STEP):
     """sigma_I(sigma_2, sigma_3) in Pa from the table's intact rows, by the campaign table's own
     rule (``jaxdem.campaign.table.intact_strength``: the line between the bracketing intact
     tests at that sigma_3, at most ``step`` x sigma_c apart, else Modified Lade fitted to
-    them): a function (s2, s3) -> Pa or None, or None where the table has no intact rows."""
+    them): a function (s2, s3) -> Pa or None, or None where the table has no intact rows.
+    sigma_c is the intact rows' (a table without that column has 1 Pa: Lade only); step is
+    the plan's sigma_2 step (the table does not record it; the paper's plan by default)."""
     from jaxdem.campaign.table import intact_strength
 
     mask = ~is_jointed(data)
@@ -347,7 +349,8 @@ def solve_biaxial(criterion, theta, rows: cdata.StrengthData, sigma_I_at, iterat
 
 
 def crossval(data: cdata.StrengthData, criterion: str = "eq13", starts: int = 8, steps: int = 1500,
-             polish: int = 100, seed: int = 0, drop_small: bool = False, biaxial: str = "solved") -> CrossVal:
+             polish: int = 100, seed: int = 0, drop_small: bool = False, biaxial: str = "solved",
+             sigma2_step: float = SIGMA2_STEP) -> CrossVal:
     """Leave-one-joint-system-out: for each system, fit ``criterion`` by gradient descent on the
     other systems' rows and predict the held-out rows (RMSE in MPa and R^2 per system, and over
     every held-out prediction). A system with one row has no R^2: ValueError, or with
@@ -356,12 +359,13 @@ def crossval(data: cdata.StrengthData, criterion: str = "eq13", starts: int = 8,
     A biaxial row's sigma_2 is its own strength (sigma_1 = sigma_2), and its sigma_I depends on
     it. biaxial="solved" (default) predicts a held-out biaxial row from its sigma_3 and F alone
     (``solve_biaxial``, sigma_I from the table's intact rows by the table's rule,
-    ``intact_strength_of``), where the intact rows allow; the others, and every one with
-    biaxial="measured", at their measured sigma_2 and sigma_I."""
+    ``intact_strength_of`` with the plan's sigma_2 step ``sigma2_step`` x sigma_c), where the
+    intact rows allow; the others (no intact rows, or a solve that gives NaN), and every one
+    with biaxial="measured", at their measured sigma_2 and sigma_I."""
     if biaxial not in ("solved", "measured"):
         raise ValueError(f"crossval: biaxial = {biaxial!r} must be 'solved' or 'measured'")
     c = rockmass.CRITERIA[resolve_criteria(criterion)[0]]
-    sigma_I_at = intact_strength_of(data) if biaxial == "solved" else None
+    sigma_I_at = intact_strength_of(data, sigma2_step) if biaxial == "solved" else None
     db = jointed(data)
     if not db.system:
         raise ValueError(f"{data.source}: no system column: cross-validation needs each row's joint system")
@@ -387,7 +391,8 @@ def crossval(data: cdata.StrengthData, criterion: str = "eq13", starts: int = 8,
         if n_train < fit.min_tests(c.m):
             folds.append(Fold(s, n_train, int(test.sum()), None, None, False,
                               f"{n_train} training tests are too few for {c.m} coefficients", math.nan,
-                              math.nan, math.nan, s1[test] / 1e6, np.full(int(test.sum()), np.nan)))
+                              math.nan, math.nan, s1[test] / 1e6, np.full(int(test.sum()), np.nan),
+                              int((test & is_biaxial).sum()), 0))
             continue
         masked = _neutral(db, train)
         r = fit.fit_gd(c, masked, starts=starts, steps=steps, polish=polish, seed=seed)

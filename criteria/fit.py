@@ -64,6 +64,8 @@ def _jit_on_arrays(f, per_row: bool = False):
 
     def call(x, data):
         n = int(np.shape(data.sigma1)[0])
+        if n < 1:
+            raise ValueError(f"{getattr(data, 'source', 'data')}: no tests to fit or predict")
         pad = padded_rows(n) - n
         if isinstance(data, StrengthData):
             data = data.replace(system=(), source="", left_out=())

@@ -82,25 +82,35 @@ def test_transforms_invert_and_respect_bounds():
     assert np.all(t[:, 0] > 0) and np.all((t[:, 1] >= 0) & (t[:, 1] <= 2)) and np.all(t[:, 2] < 1)
 
 
-def test_tables_of_nearby_sizes_share_one_compiled_fit_and_padding_changes_nothing(db13):
+def test_tables_of_nearby_sizes_share_one_compiled_fit_and_padding_changes_nothing(db13, monkeypatch):
     """Tables of 33 and 50 tests (both padded to 64 rows) run one compiled gradient descent;
-    the fit of each equals the SSE and adjusted R^2 recomputed on its own rows (the padded
-    rows weigh nothing), and its per-row outputs have its own n rows."""
+    the padded rows weigh nothing: the loss it minimised is SSE / SST of its own rows, its
+    coefficients those of the same fit unpadded (``ROW_BLOCK`` = 1), and its per-row outputs
+    have its own n rows."""
     c = rockmass.CRITERIA["eq13"]
     run = fit._gd_runner(c, 300, 20, 0.05, 1e-9)
     before = run.jitted._cache_size()
-    for n in (33, 50):
-        d = db13.take(np.arange(n))
-        r = fit.fit_gd(c, d, starts=2, steps=300, polish=20)
+    tables = {n: db13.take(np.arange(n)) for n in (33, 50)}
+    fits = {n: fit.fit_gd(c, d, starts=2, steps=300, polish=20) for n, d in tables.items()}
+    assert run.jitted._cache_size() - before == 1
+    for n, d in tables.items():
+        r = fits[n]
         pred = np.asarray(c.predict(jnp.asarray(r.theta), d))
         obs = np.asarray(d.sigma1)
+        sst = float(np.sum((obs - obs.mean()) ** 2))
+        conv = r.convergence
+        assert conv.final_loss[conv.best_start] == pytest.approx(float(np.sum((pred - obs) ** 2)) / sst, rel=1e-9)
         assert r.sse == pytest.approx(float(np.sum((pred - obs) ** 2)), rel=1e-12)
         assert r.r2 == pytest.approx(float(fit.adjusted_r2(obs, pred, 3)), rel=1e-12)
         assert r.n == n and fit.padded_rows(n) == 64
         jac_pred, J = fit._jacobian_fn(c)(jnp.asarray(r.theta), d)
         assert J.shape == (n, 3)
         np.testing.assert_allclose(np.asarray(jac_pred), pred, rtol=1e-12)
-    assert run.jitted._cache_size() - before == 1
+        with monkeypatch.context() as m:
+            m.setattr(fit, "ROW_BLOCK", 1)
+            assert fit.padded_rows(n) == n
+            unpadded = fit.fit_gd(c, d, starts=2, steps=300, polish=20)
+        np.testing.assert_allclose(r.theta, unpadded.theta, rtol=1e-6)
     assert [fit.padded_rows(n) for n in (1, 32, 33, 64, 65)] == [32, 32, 64, 64, 96]
 
 
