@@ -124,6 +124,7 @@ def table_so_far(plan, params, out, as_json: bool) -> int:
     the finished campaign will have for them, except sigma_I where it comes from Modified
     Lade (fitted to the intact tests ended so far; "waiting" with fewer than 4)."""
     from jaxdem.campaign import manifest, table
+    from jaxdem.campaign.manifest import BIAXIAL
     from jaxdem.campaign.runner import results_so_far
 
     if not (Path(out) / manifest.RESULTS).is_dir():
@@ -137,10 +138,11 @@ def table_so_far(plan, params, out, as_json: bool) -> int:
     path = table.write(Path(out) / table.TABLE_SO_FAR, rows)
     counts = {s: sum(w["status"] == s for w in rows) for s in ("done", "failed", "blocked", "capped", "waiting")}
     counts["pending"] = sum(r["status"] == "pending" for r in results)
+    gates_pending = any(r["status"] == "pending" and r.get("step") == BIAXIAL for r in results)
     if as_json:
         print(dumps({"table": str(path), "counts": counts}))
     else:
+        more = " (more once their biaxial tests end)" if gates_pending else ""
         print(f"{counts['done']} tests done, {counts['failed']} failed, {counts['blocked']} blocked, "
-              f"{counts['waiting']} ended waiting for sigma_I, {counts['pending']} pending (more once their "
-              f"biaxial tests end) -> {path}")
+              f"{counts['waiting']} ended waiting for sigma_I, {counts['pending']} pending{more} -> {path}")
     return 0
