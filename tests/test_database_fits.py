@@ -349,6 +349,71 @@ def _biaxial_table(s3_fractions=(0.0, 0.2)):
                       system=[""] * ni + [SYSTEMS[i] for i in idx], source="synthetic biaxial")
 
 
+def _bisect_biaxial(i, s3, sigma_I):
+    """The biaxial strength s of system i at s3: s = Eq. 13 (sigma_2 = s, sigma_I(s)), by bisection."""
+    def h(s):
+        return float(rockmass.eq13(F[i, 1], F[i, 2], s, s3, SC, *TRUE13, sigma_I=sigma_I(s)).sigma_J) - s
+    lo, hi = s3, s3 + 3 * SC
+    assert h(lo) > 0 > h(hi)
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if h(mid) > 0 else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def test_a_biaxial_solve_where_no_intact_pair_brackets_goes_through_modified_lade():
+    """Where no two intact tests bracket the strength being solved for (a sigma_3 without intact
+    tests; an intact test missing from a line), sigma_I comes from Modified Lade fitted to the
+    intact rows (the table's rule), and the solve finds that piecewise sigma_I's root: against
+    bisection on the exact Lade strengths inside the gap and np.interp on the line outside it.
+    With too few intact tests for Lade the row has no sigma_I: NaN, and crossval falls back to
+    the row's measured sigma_2 for it."""
+    d = _biaxial_table()
+    c = rockmass.CRITERIA["eq13"]
+    bi = np.asarray(database.jointed(d).sigma1) == np.asarray(database.jointed(d).sigma2)
+    rows = database.jointed(d).take(bi)
+    idx = [SYSTEMS.index(s) for s in rows.system]
+    # 1. A sigma_3 (0.4 sigma_c) with no intact test at all: Lade throughout.
+    s3 = 0.4 * SC
+    at04 = rows.replace(sigma3=np.full(rows.n, s3))
+    got = database.solve_biaxial(c, TRUE13, at04, database.intact_strength_of(d))
+    want = [_bisect_biaxial(i, s3, lambda s: float(_lade(s, s3))) for i in idx]
+    np.testing.assert_allclose(got, want, rtol=1e-9)
+    # 2. The intact test at (sigma_2, sigma_3) = (1.0, 0.2) sigma_c removed: a 0.4 sigma_c gap in that
+    # line, wider than the plan's step, holds the root of system 030/15+075/45 (1.065 sigma_c).
+    s3 = 0.2 * SC
+    s2, s3s = np.asarray(d.sigma2), np.asarray(d.sigma3)
+    is_intact = ~database.is_jointed(d)
+    drop = is_intact & (s3s == s3) & np.isclose(s2, 1.0 * SC, rtol=1e-12)
+    assert drop.sum() == 1
+    gapped = d.take(~drop)
+    line = np.array(sorted(zip(s2[is_intact & ~drop & (s3s == s3)], np.asarray(d.sigma1)[is_intact & ~drop & (s3s == s3)])))
+
+    def sigma_I(s):
+        return float(_lade(s, s3)) if 0.8 * SC < s < 1.2 * SC else float(np.interp(s, line[:, 0], line[:, 1]))
+    mine = np.asarray(rows.sigma3) == s3
+    got = database.solve_biaxial(c, TRUE13, rows, database.intact_strength_of(gapped))
+    want = np.where(mine, [_bisect_biaxial(i, s3, sigma_I) if m else 0.0 for i, m in zip(idx, mine)], rows.sigma1)
+    np.testing.assert_allclose(got, want, rtol=1e-9)  # the rows at sigma_3 = 0 keep their roots
+    in_gap = (want > 0.8 * SC) & (want < 1.2 * SC) & mine
+    assert in_gap.sum() == 1  # and that root moved off the line's: Lade is above the chord
+    assert np.all(np.isclose(got, np.asarray(rows.sigma1), rtol=1e-9) == ~in_gap)
+    # 3. Too few intact tests for Lade (lade_min_tests() - 1: sigma_2 = 0, 0.2, 0.4 sigma_c at sigma_3 = 0):
+    # sigma_I is unknown at 0.4 sigma_c, and at once past the line, where the solve's first iterate
+    # (the UCS, sigma_c) lies even for the two rows whose roots are on the line (0.17, 0.37 sigma_c).
+    from jaxdem.campaign.table import lade_min_tests
+
+    few = np.flatnonzero(is_intact)[:lade_min_tests() - 1]
+    sparse = d.take(np.r_[few, np.flatnonzero(~is_intact)])
+    rule = database.intact_strength_of(sparse)
+    assert rule(0.5 * SC, 0.0) is None and rule(0.3 * SC, 0.0) is not None
+    assert np.all(np.isnan(database.solve_biaxial(c, TRUE13, rows, rule)))
+    cv = database.crossval(sparse, "eq13")
+    assert sum(f.n_biaxial for f in cv.folds) == 8 and sum(f.n_biaxial_solved for f in cv.folds) == 0
+    np.testing.assert_allclose(np.concatenate([f.predicted_MPa for f in cv.folds]),
+                               np.concatenate([f.observed_MPa for f in cv.folds]), rtol=1e-6)  # measured sigma_2
+
+
 def test_held_out_biaxial_rows_are_predicted_from_sigma3_and_F_alone():
     """The crossval's biaxial rows: their strength solved for (secant, with the table's own
     sigma_I rule over the intact rows) equals the bisection's on noise-free data, whatever
