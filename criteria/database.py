@@ -84,6 +84,9 @@ def intact_tests(data: cdata.StrengthData) -> cdata.StrengthData:
 LOOSE = 100.0  # standard error / max(|value|, box span) above which a coefficient counts as not determined
 
 
+LIMITING_FORM = "these data ask for a limiting form of the criterion, where its coefficients are not all determined"
+
+
 def determined(criterion, theta, data, keep=None) -> tuple[bool, str, float]:
     """Whether ``data`` determine the coefficients at theta: (ok, reason, condition number).
 
@@ -115,8 +118,7 @@ def determined(criterion, theta, data, keep=None) -> tuple[bool, str, float]:
     dead = [nm for nm, r in zip(names, reach) if not r > 1e-9]
     if at or dead:
         why = "; ".join(at + ([f"{', '.join(dead)} without effect on any prediction there"] if dead else []))
-        return False, (f"{why}: these data ask for a limiting form of the criterion, where its coefficients "
-                       f"are not all determined"), math.inf
+        return False, f"{why}: {LIMITING_FORM}", math.inf
     _, sv, vt = np.linalg.svd(J / scale, full_matrices=False)
     cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
     if not cond < fit.FLAT_CONDITION:
@@ -156,11 +158,22 @@ class CriterionFit:
     def paper(self) -> dict | None:
         return rockmass.PAPER_FITS.get(self.name)
 
+    @property
+    def limiting_form(self) -> dict[str, float] | None:
+        """The coefficients of the limiting form the fit went to (a coefficient at a bound or
+        without effect: the others describe that form), or None where it did not go to one."""
+        if self.determined or self.gd is None or LIMITING_FORM not in self.reason:
+            return None
+        return dict(self.gd.params)
+
     def line(self) -> str:
         """One line: coefficients, R^2, RMSE, the paper's, or why there are no coefficients."""
         paper = self.paper
         if not self.determined:
             fit_part = "" if self.gd is None else f" (R^2 = {self.gd.r2:.4f}, RMSE = {self.gd.rmse_MPa:.3f} MPa)"
+            form = self.limiting_form
+            if form:
+                fit_part += "; the limiting form found: " + ", ".join(f"{k} = {v:.4g}" for k, v in form.items())
             return f"{self.name:15s} not determined: {self.reason}{fit_part}"
         ps = ", ".join(f"{k} = {v:.4g}" for k, v in self.gd.params.items())
         out = (f"{self.name:15s} {ps}; R^2 = {self.gd.r2:.4f}, RMSE = {self.gd.rmse_MPa:.3f} MPa, n = {self.n}; "
@@ -176,6 +189,7 @@ class CriterionFit:
         return {"criterion": self.name, "n": self.n, "m": rockmass.CRITERIA[self.name].m,
                 "determined": self.determined, "reason": self.reason or None, "condition": self.condition,
                 "params": gd.params if (gd is not None and self.determined) else None,
+                "limiting_form": self.limiting_form,
                 "stderr": ({k: (v if math.isfinite(v) else None) for k, v in gd.stderr_params.items()}
                            if (gd is not None and self.determined) else None),
                 "r2": None if gd is None else gd.r2, "rmse_MPa": None if gd is None else gd.rmse_MPa,

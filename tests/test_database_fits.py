@@ -107,6 +107,7 @@ def test_undetermined_sigma3_branch_is_flagged_without_coefficients():
     j = f10.to_json()
     assert j["params"] is None and j["stderr"] is None and j["determined"] is False
     assert f10.line().startswith("eq10") and "not determined" in f10.line() and "lambda2 =" not in f10.line()
+    assert f10.limiting_form is None and j["limiting_form"] is None  # a flat direction: no form to name
     # Too few tests for the coefficients: said, not fitted.
     few = database.fit_all(b.take(np.arange(2, 8)), ["eq10"])["eq10"]
     assert few.gd is None and "too few" in few.reason
@@ -125,6 +126,9 @@ def test_a_fit_at_the_criterions_limiting_form_is_not_determined(tmp_path, capsy
         assert not f.determined and f.condition == math.inf and f.to_json()["params"] is None
         assert "limiting form" in f.reason and any(c in f.reason for c in coefs), f.reason
         assert f.gd.r2 > 1 - 1e-9  # the limiting form fits S_r = 0.9 exactly: a fit, not a failure
+        # ... and its coefficients are said as that form's, in the line and the JSON.
+        assert f.limiting_form == f.gd.params and f.to_json()["limiting_form"] == f.gd.params
+        assert "the limiting form found: " + ", ".join(f"{k} = {v:.4g}" for k, v in f.gd.params.items()) in f.line()
     # The same rows with Eq. 13's own stress dependence are determined (the bound test is not always on).
     assert database.fit_all(one, ["eq13"])["eq13"].determined
     # `criteria fit TABLE --criterion eq14` (one criterion) follows the same rules: a campaign
