@@ -10,7 +10,8 @@ alone or as soon as loaded: uniaxial and biaxial tests at sigma_3 = 0 on steep s
 first** (the slip sigma_1 is below the intact block's sigma_I), **no slip** (every set holds
 up to sigma_I). Prints S_r = sigma_J / sigma_I per group, the measured strength over the slip
 sigma_1, and R^2 of min(sigma_I, slip sigma_1) as a prediction with no fitted coefficient;
-the figure plots measured against that prediction (docs/figures/database_joint_slip.png).
+the figure plots measured against that prediction (docs/figures/database_partial_joint_slip.png
+from the table so far; database_joint_slip.png from the ended database).
 Default TABLE: data/database/database.csv, else the campaign's table so far.
 """
 from __future__ import annotations

@@ -23,7 +23,9 @@ k = 1 + mu^2. Slip starts at the path's start s0 where f(s0) >= 0 (the plane sli
 the confinement alone), else at the first root above s0, else never (inf). Where the
 path starts at zero stress (S0 = 0: uniaxial, or biaxial with sigma_3 = 0) f = A s^2:
 the plane slides as soon as it is loaded (at s0) when A > 0, i.e. when tau / sigma_n > mu along D, and
-never otherwise. In 2D (n in the x-z plane at beta from z) this is Jaeger's
+never otherwise. Checking f at s0 alone misses no earlier slip: before the axial loading
+sigma_1 = sigma_2 are raised together from sigma_3, along which tau / sigma_n only rises.
+In 2D (n in the x-z plane at beta from z) this is Jaeger's
 sigma_1 - sigma_3 = 2 mu sigma_3 / ((1 - mu cot beta) sin 2 beta).
 """
 from __future__ import annotations
@@ -40,12 +42,21 @@ def slip_sigma1(normal, sigma2, sigma3, mu: float, biaxial=False) -> np.ndarray:
     starts to slide with friction coefficient ``mu``, along the polyaxial path (sigma_2,
     sigma_3 held) or, where ``biaxial``, the biaxial one (sigma_2 = sigma_1; sigma2 ignored);
     inf where it never slides. sigma2, sigma3, biaxial broadcast; compression positive."""
-    if not mu >= 0:
-        raise ValueError(f"slip_sigma1: friction coefficient mu = {mu!r} must be >= 0")
+    if not (mu > 0 and np.isfinite(mu)):
+        raise ValueError(f"slip_sigma1: friction coefficient mu = {mu!r} must be a finite number > 0")
     n = np.asarray(normal, dtype=float)
+    if n.shape != (3,) or not abs(float(np.linalg.norm(n)) - 1.0) < 1e-9:
+        raise ValueError(f"slip_sigma1: normal {n.tolist()} must be a unit 3-vector (|n| = {np.linalg.norm(n):.6g})")
     s2, s3, bi = np.broadcast_arrays(np.asarray(sigma2, float), np.asarray(sigma3, float), np.asarray(biaxial, bool))
-    if np.any(s3 < 0) or np.any(~bi & (s2 < s3)):
-        raise ValueError("slip_sigma1: the confinements must satisfy 0 <= sigma_3 <= sigma_2")
+    bad = ~np.isfinite(s3) | (s3 < 0) | (~bi & ~(s2 >= s3))
+    if bad.any():
+        i = np.unravel_index(np.argmax(bad), bad.shape)
+        raise ValueError(f"slip_sigma1: sigma_3 = {float(s3[i]):g}, sigma_2 = {float(s2[i]):g}: the confinements must satisfy "
+                         f"0 <= sigma_3 <= sigma_2 (sigma_2 ignored on the biaxial path)")
+    # f is homogeneous of degree 2 in (s, S0): solved in units of the path's start (no underflow).
+    scale = np.where(bi, s3, s2)
+    scale = np.where(scale > 0, scale, 1.0)
+    s2, s3 = s2 / scale, s3 / scale
     zero = np.zeros_like(s3)
     s0 = np.where(bi, s3, s2)
     t0 = np.stack([s3, np.where(bi, 0.0, s2), zero], -1) * n
@@ -59,9 +70,9 @@ def slip_sigma1(normal, sigma2, sigma3, mu: float, biaxial=False) -> np.ndarray:
         root = np.sqrt(np.where(B * B - 4 * A * C >= 0, B * B - 4 * A * C, np.nan))
         roots = np.stack([(-B - root) / (2 * A), (-B + root) / (2 * A), np.where(A == 0, -C / B, np.nan)], -1)
     above = np.where(np.isfinite(roots) & (roots > s0[..., None]), roots, np.inf).min(-1)
-    at_start = A * s0 * s0 + B * s0 + C >= 0
+    at_start = A * s0 * s0 + B * s0 + C >= -1e-12 * (abs(A) * s0 * s0 + abs(B) * s0 + abs(C))  # to round-off
     unloaded = ~np.any(t0 != 0, axis=-1)
-    return np.where(unloaded, np.where(A > 0, s0, np.inf), np.where(at_start, s0, above))
+    return scale * np.where(unloaded, np.where(A > 0, s0, np.inf), np.where(at_start, s0, above))
 
 
 def system_slip_sigma1(system: str, sigma2, sigma3, mu: float, biaxial=False) -> np.ndarray:

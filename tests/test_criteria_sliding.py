@@ -2,7 +2,7 @@
 form in 2D, a brute-force scan of tau / sigma_n along the path in 3D, and the symmetries."""
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import assume, given, settings, strategies as st
 
 from criteria import joints, sliding
 
@@ -38,12 +38,14 @@ def test_jaeger_single_plane_of_weakness_in_2d(beta):
 
 
 @settings(max_examples=60, deadline=None)
-@given(a=st.floats(0, 360), d=st.floats(0, 90), s3=st.floats(0, 5), ds2=st.floats(0, 5),
-       mu=st.floats(0.1, 1.0), biaxial=st.booleans())
+@given(a=st.floats(0, 360), d=st.floats(0, 90), s3=st.one_of(st.just(0.0), st.floats(1e-3, 5)),
+       ds2=st.one_of(st.just(0.0), st.floats(1e-3, 5)), mu=st.floats(0.1, 1.0), biaxial=st.booleans())
 def test_first_slip_against_a_scan_of_tau_over_sigma_n(a, d, s3, ds2, mu, biaxial):
     """Along either path, tau / sigma_n stays below mu before the returned sigma_1 and reaches
-    it there (a scan of 20,000 steps of the load from the path's start)."""
+    it there (a scan of 20,000 steps of the load from the path's start). Left out: a plane at
+    limiting equilibrium under the load alone (tau / sigma_n = mu to 1e-9: slip is undecided)."""
     n = np.asarray(joints.unit_normal(a, d))
+    assume(abs(_ratio(n, 1.0, 1.0 if biaxial else 0.0, 0.0) - mu) > 1e-9)
     s2 = s3 + ds2
     got = float(sliding.slip_sigma1(n, s2, s3, mu, biaxial))
     start = s3 if biaxial else s2
@@ -58,6 +60,10 @@ def test_first_slip_against_a_scan_of_tau_over_sigma_n(a, d, s3, ds2, mu, biaxia
     assert got <= first + 1e-9 and (got >= first - step - 1e-9 or got == start)
     if got > start:
         assert _ratio(n, got * (1 + 1e-9), got if biaxial else s2, s3) >= mu * (1 - 1e-6)
+    elif start > 0:  # slides under the confinement alone
+        assert _ratio(n, start, start, s3) >= mu * (1 - 1e-9)
+    else:  # unloaded start: slides at the first load
+        assert _ratio(n, 1.0, 1.0 if biaxial else 0.0, 0.0) > mu
 
 
 def test_mirror_symmetries_and_the_system_takes_its_first_slip():
@@ -82,34 +88,49 @@ def test_bad_input_names_the_value():
     n = np.array([0.0, 0.0, 1.0])
     with pytest.raises(ValueError, match="mu = -0.1"):
         sliding.slip_sigma1(n, 1.0, 0.0, -0.1)
-    with pytest.raises(ValueError, match="sigma_3 <= sigma_2"):
-        sliding.slip_sigma1(n, 1.0, 2.0, MU)
+    with pytest.raises(ValueError, match="mu = 0"):
+        sliding.slip_sigma1(n, 1.0, 0.0, 0)
+    with pytest.raises(ValueError, match=r"sigma_3 = 2, sigma_2 = 1: .*sigma_3 <= sigma_2"):
+        sliding.slip_sigma1(n, [3.0, 1.0], 2.0, MU)
+    with pytest.raises(ValueError, match="sigma_3 = nan"):
+        sliding.slip_sigma1(n, 1.0, np.nan, MU)
+    with pytest.raises(ValueError, match=r"\|n\| = 2"):
+        sliding.slip_sigma1(2 * n, 1.0, 0.0, MU)
     with pytest.raises(ValueError, match="'30-45'"):
         sliding.system_slip_sigma1("30-45", 1.0, 0.0, MU)
 
 
-def test_the_database_check_groups_every_jointed_strength(tmp_path):
-    """benchmarks/joint_slip.py on the resolution study's table: every jointed strength in one
-    group, each group's rows where their slip sigma_1 puts them, and the JSON says so."""
+def test_the_database_check_puts_each_row_in_its_group(tmp_path):
+    """benchmarks/joint_slip.py on a hand-made table whose groups follow from tan(dip) and
+    tau / sigma_n by hand: 030/45 and 030/15 uniaxially (tan 45 = 1 > 0.5: free slide; tan 15 =
+    0.27: no slip), 075/45 biaxial at sigma_3 = 0 (tau / sigma_n = 0.94: free slide), 030/45
+    at sigma_3 = 1, sigma_2 = 2 MPa, whose slip sigma_1 (the scan's) is below a sigma_I of
+    10 MPa (slip first) and above one of 4 (no slip); the CLI's JSON counts them."""
     import json
     import sys
     from pathlib import Path
 
-    root = Path(__file__).resolve().parents[1]
-    sys.path.insert(0, str(root / "benchmarks"))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
     import joint_slip
 
-    from criteria import data as cdata, database
+    from criteria import data as cdata
 
-    table = root / "benchmarks" / "results" / "resolution" / "ks29_N2000" / "database.csv"
+    mpa = 1e6
+    rows = [("030/45", 0.02, 0.0, 0.0, 5.76), ("030/15", 5.2, 0.0, 0.0, 5.76), ("075/45", 0.3, 0.3, 0.0, 6.0),
+            ("030/45", 4.0, 2.0, 1.0, 10.0), ("030/45", 3.9, 2.0, 1.0, 4.0)]
+    system, s1, s2, s3, sI = (list(c) for c in zip(*rows))
+    d = cdata.make(np.array(s1) * mpa, np.array(s2) * mpa, np.array(s3) * mpa, np.array(sI) * mpa, 5.76 * mpa,
+                   1.0, 1.0, 1.0, system=system, source="hand-made")
+    slip, group = joint_slip.classify(d, MU)
+    assert group.tolist() == [0, 2, 0, 1, 2]
+    n = np.asarray(joints.unit_normal(30.0, 45.0))
+    s = np.linspace(2.0, 12.0, 100001)
+    first = s[np.argmax(_ratio(n, s, 2.0, 1.0) >= MU)]
+    assert abs(slip[3] / mpa - first) < 1e-4 and 4.0 < first < 10.0
+    path = tmp_path / "hand.csv"
+    cdata.save(d, path)
     out = tmp_path / "slip.json"
-    assert joint_slip.main([str(table), "--json", str(out)]) == 0
+    assert joint_slip.main([str(path), "--json", str(out), "--figure", str(tmp_path / "slip.png")]) == 0
     j = json.loads(out.read_text())
-    d = database.jointed(cdata.load(table))
-    assert j["rows"] == d.n == sum(g["n"] for g in j["groups"].values()) and j["mu"] == 0.5
-    slip, group = joint_slip.classify(d, 0.5)
-    s1, s2, s3, sI = (np.asarray(x) for x in (d.sigma1, d.sigma2, d.sigma3, d.sigma_I))
-    start = np.where(s1 == s2, s3, s2)
-    assert np.all((group == 0) == (slip <= start)) and np.all((group == 2) == (slip >= sI))
-    for g, name in enumerate(joint_slip.GROUPS):
-        assert j["groups"][name]["n"] == int((group == g).sum())
+    assert j["mu"] == 0.5 and [j["groups"][g]["n"] for g in joint_slip.GROUPS] == [2, 1, 2]
+    assert (tmp_path / "slip.png").stat().st_size > 0
