@@ -327,14 +327,19 @@ def intact_strength_of(data: cdata.StrengthData, step: float = SIGMA2_STEP):
     return sigma_I
 
 
+HALVINGS = 40  # of an iterate that left sigma_I's domain: 2^-40 of the step
+
+
 def solve_biaxial(criterion, theta, rows: cdata.StrengthData, sigma_I_at, iterations: int = 100,
                   rtol: float = 1e-10) -> np.ndarray:
     """The strengths (Pa) the criterion predicts for biaxial rows (sigma_1 = sigma_2 = s) from their
     sigma_3, F and sigma_c alone: the root of h(s) = g(s) - s, g(s) = sigma_J(theta; sigma_2 = s,
     sigma_3, sigma_I(s, sigma_3)), by the secant method from s0 = the intact strength at
     sigma_2 = sigma_3 and s1 = g(s0), s kept >= sigma_3 (a biaxial strength is above its
-    confinement). sigma_I_at: (s2, s3) -> Pa or None. NaN for a row whose sigma_I is unknown
-    along the way or where |h| does not fall to rtol x s."""
+    confinement). sigma_I_at: (s2, s3) -> Pa or None. An iterate where sigma_I is unknown (past
+    the intact tests, without Lade) is halved back toward the last known one (at most
+    ``HALVINGS`` times). NaN for a row without a start (sigma_I unknown at sigma_2 = sigma_3)
+    or where |h| does not fall to rtol x s: no root within sigma_I's domain."""
     s3 = np.asarray(rows.sigma3, dtype=float)
     predict = fit.predict_fn(criterion)
     theta = jnp.asarray(theta)
@@ -346,19 +351,31 @@ def solve_biaxial(criterion, theta, rows: cdata.StrengthData, sigma_I_at, iterat
         out = np.asarray(predict(theta, rows.replace(sigma1=safe, sigma2=safe, sigma_I=np.where(ok, i, 1.0))))
         return np.where(ok, out, np.nan)
 
+    def known(x, back):
+        """x, g(x) with x halved toward ``back`` (where g is known) wherever g(x) is unknown."""
+        gx = g(x)
+        for _ in range(HALVINGS):
+            lost = ~np.isfinite(gx) & np.isfinite(back)
+            if not lost.any():
+                break
+            x = np.where(lost, 0.5 * (x + back), x)
+            gx = np.where(lost, g(x), gx)
+        return x, gx
+
     x0 = np.array([np.nan if v is None else v for v in (sigma_I_at(float(b), float(b)) for b in s3)])
-    h0 = g(x0) - x0
-    x1 = np.maximum(x0 + h0, s3)
+    x0, g0 = known(x0, np.where(np.isfinite(x0), s3, np.nan))  # at s = sigma_3, sigma_I is x0's own
+    h0 = g0 - x0
+    x1, g1 = known(np.maximum(x0 + h0, s3), x0)
     for _ in range(iterations):
-        h1 = g(x1) - x1
+        h1 = g1 - x1
         done = np.abs(h1) <= rtol * np.abs(x1)
         if np.all(done | ~np.isfinite(h1)):
             break
         dh = h1 - h0
         step = np.where(dh != 0, h1 * (x1 - x0) / np.where(dh != 0, dh, 1.0), 0.0)
         x0, h0 = x1, h1
-        x1 = np.where(done, x1, np.maximum(x1 - step, s3))
-    h1 = g(x1) - x1
+        x1, g1 = known(np.where(done, x1, np.maximum(x1 - step, s3)), x1)
+    h1 = g1 - x1
     return np.where(np.abs(h1) <= rtol * np.abs(x1), x1, np.nan)
 
 

@@ -403,19 +403,23 @@ def test_a_biaxial_solve_where_no_intact_pair_brackets_goes_through_modified_lad
     assert in_gap.sum() == 1  # and that root moved off the line's: Lade is above the chord
     assert np.all(np.isclose(got, np.asarray(rows.sigma1), rtol=1e-9) == ~in_gap)
     # 3. Too few intact tests for Lade (lade_min_tests() - 1: sigma_2 = 0, 0.2, 0.4 sigma_c at sigma_3 = 0):
-    # sigma_I is unknown at 0.4 sigma_c, and at once past the line, where the solve's first iterate
-    # (the UCS, sigma_c) lies even for the two rows whose roots are on the line (0.17, 0.37 sigma_c).
+    # sigma_I is known on that one line only. The two rows whose roots lie on it (0.17 and 0.37 sigma_c)
+    # are solved, though the first iterate (the UCS) lies past it; the others are NaN (no root there,
+    # or no intact test at their sigma_3), and crossval predicts those at their measured sigma_2.
     from jaxdem.campaign.table import lade_min_tests
 
     few = np.flatnonzero(is_intact)[:lade_min_tests() - 1]
     sparse = d.take(np.r_[few, np.flatnonzero(~is_intact)])
     rule = database.intact_strength_of(sparse)
     assert rule(0.5 * SC, 0.0) is None and rule(0.3 * SC, 0.0) is not None
-    assert np.all(np.isnan(database.solve_biaxial(c, TRUE13, rows, rule)))
+    got = database.solve_biaxial(c, TRUE13, rows, rule)
+    on_line = (np.asarray(rows.sigma3) == 0) & (np.asarray(rows.sigma1) < 0.4 * SC)
+    assert on_line.sum() == 2 and np.all(np.isnan(got[~on_line]))
+    np.testing.assert_allclose(got[on_line], np.asarray(rows.sigma1)[on_line], rtol=1e-9)
     cv = database.crossval(sparse, "eq13")
-    assert sum(f.n_biaxial for f in cv.folds) == 8 and sum(f.n_biaxial_solved for f in cv.folds) == 0
+    assert sum(f.n_biaxial for f in cv.folds) == 8 and sum(f.n_biaxial_solved for f in cv.folds) == 2
     np.testing.assert_allclose(np.concatenate([f.predicted_MPa for f in cv.folds]),
-                               np.concatenate([f.observed_MPa for f in cv.folds]), rtol=1e-6)  # measured sigma_2
+                               np.concatenate([f.observed_MPa for f in cv.folds]), rtol=1e-6)
 
 
 def test_held_out_biaxial_rows_are_predicted_from_sigma3_and_F_alone():
