@@ -1,6 +1,6 @@
 """The database's jointed strengths against slip on the joints (Jaeger's plane of weakness).
 
-    python benchmarks/joint_slip.py [TABLE] [--mu MU] [--json OUT] [--figure PNG]
+    python benchmarks/joint_slip.py [TABLE] [--mu MU] [--json OUT] [--figure PNG] [--fit eq13,eq14]
 
 For each jointed row that is a strength, the sigma_1 at which the first joint set would start
 to slide without cohesion along that test's path (``criteria.sliding``), with the joint's
@@ -12,6 +12,8 @@ up to sigma_I). Prints S_r = sigma_J / sigma_I per group, the measured strength 
 sigma_1, and R^2 of min(sigma_I, slip sigma_1) as a prediction with no fitted coefficient;
 the figure plots measured against that prediction (docs/figures/database_partial_joint_slip.png
 from the table so far; database_joint_slip.png from the ended database).
+``--fit``: those criteria fitted (``criteria.database.fit_all``) to every jointed strength
+and again without the free slides, to show how much those few rows weigh on the fits.
 Default TABLE: data/database/database.csv, else the campaign's table so far.
 """
 from __future__ import annotations
@@ -58,6 +60,8 @@ def main(argv=None) -> int:
     ap.add_argument("--mu", type=float, default=None, help="joint friction coefficient (default: the table's params)")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--figure", type=Path, default=None)
+    ap.add_argument("--fit", default=None, metavar="CRITERIA",
+                    help="comma-separated criteria fitted with and without the free slides (e.g. eq13,eq14)")
     a = ap.parse_args(argv)
     table = a.table or default_table()
     info = database.table_info(table)
@@ -93,6 +97,15 @@ def main(argv=None) -> int:
     out["rmse_MPa_min_sigmaI_slip"] = float(np.sqrt(np.mean((s1 - pred) ** 2)))
     print(f"  sigma_J predicted by min(sigma_I, slip sigma_1), no fitted coefficient: R^2 = {out['r2_min_sigmaI_slip']:.3f}, "
           f"RMSE = {out['rmse_MPa_min_sigmaI_slip']:.3f} MPa (by sigma_I alone: R^2 = {out['r2_sigmaI']:.3f})")
+    if a.fit:
+        names = database.resolve_criteria(a.fit.split(","))
+        out["fits"] = {}
+        for label, rows in (("all", d), ("without free slides", d.take(group != 0))):
+            fits = database.fit_all(rows, names)
+            out["fits"][label] = {k: f.to_json() for k, f in fits.items()}
+            print(f"  fitted to {label} ({rows.n} rows):")
+            for f in fits.values():
+                print(f"    {f.line()}")
     if a.json:
         a.json.write_text(json.dumps(out, indent=1) + "\n")
     if a.figure:

@@ -130,7 +130,11 @@ def test_the_database_check_puts_each_row_in_its_group(tmp_path):
     path = tmp_path / "hand.csv"
     cdata.save(d, path)
     out = tmp_path / "slip.json"
-    assert joint_slip.main([str(path), "--json", str(out), "--figure", str(tmp_path / "slip.png")]) == 0
+    assert joint_slip.main([str(path), "--json", str(out), "--figure", str(tmp_path / "slip.png"), "--fit", "eq14"]) == 0
     j = json.loads(out.read_text())
     assert j["mu"] == 0.5 and [j["groups"][g]["n"] for g in joint_slip.GROUPS] == [2, 1, 2]
+    # --fit: Eq. 14 on the 5 rows, and on the 3 without the free slides: too few for its 2 coefficients.
+    assert j["fits"]["all"]["eq14"]["n"] == 5 and j["fits"]["all"]["eq14"]["r2"] is not None
+    assert j["fits"]["without free slides"]["eq14"]["n"] == 3
+    assert "too few" in j["fits"]["without free slides"]["eq14"]["reason"]
     assert (tmp_path / "slip.png").stat().st_size > 0
