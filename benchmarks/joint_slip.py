@@ -5,7 +5,7 @@
 For each jointed row that is a strength, the sigma_1 at which the first joint set would start
 to slide without cohesion along that test's path (``criteria.sliding``), with the joint's
 friction coefficient (default: the table's parameter file's ``joint_friction``, the smooth
-joint's mu_J). Rows fall in three groups: **free slide** (a set slides under the confinement
+joint's mu_J; 0.5 without one). Rows fall in three groups: **free slide** (a set slides under the confinement
 alone or as soon as loaded: uniaxial and biaxial tests at sigma_3 = 0 on steep sets), **slip
 first** (the slip sigma_1 is below the intact block's sigma_I), **no slip** (every set holds
 up to sigma_I). Prints S_r = sigma_J / sigma_I per group, the measured strength over the slip
@@ -29,7 +29,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from criteria import data as cdata, database, sliding  # noqa: E402
-from jaxdem import params as jparams  # noqa: E402
 
 GROUPS = ("free slide", "slip first", "no slip")
 
@@ -65,9 +64,8 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     table = a.table or default_table()
     info = database.table_info(table)
-    mu = a.mu
-    if mu is None:
-        mu = jparams.load_toml(jparams.params_path(info.params)).joint_friction if info.params else 0.5
+    mu = a.mu if a.mu is not None else info.joint_friction()
+    mu = 0.5 if mu is None else mu
     d = database.jointed(cdata.load(table))
     slip, group = classify(d, mu)
     s1, sI = np.asarray(d.sigma1) / 1e6, np.asarray(d.sigma_I) / 1e6

@@ -472,6 +472,18 @@ class TableInfo:
     def done(self) -> int:
         return self.status.get("done", 0)
 
+    def joint_friction(self) -> float | None:
+        """mu_J of the parameter file the manifest names (a path as recorded, else from the
+        repository's root, where the campaign runs), or None without one."""
+        if not self.params:
+            return None
+        from jaxdem import params as jparams
+
+        p = Path(self.params)
+        if not p.is_absolute() and not p.exists():
+            p = _ROOT / p
+        return float(jparams.load_toml(jparams.params_path(p)).joint_friction)
+
     def line(self) -> str:
         st = ", ".join(f"{v} {k}" for k, v in sorted(self.status.items()) if k != "done")
         return (f"{self.path}: {self.done} rows done of {self.rows}" + (f" ({st})" if st else "")

@@ -138,3 +138,31 @@ def test_the_database_check_puts_each_row_in_its_group(tmp_path):
     assert j["fits"]["without free slides"]["eq14"]["n"] == 3
     assert "too few" in j["fits"]["without free slides"]["eq14"]["reason"]
     assert (tmp_path / "slip.png").stat().st_size > 0
+
+
+def test_the_tables_joint_friction_comes_from_its_parameter_file(tmp_path, monkeypatch):
+    """TableInfo.joint_friction: the manifest's parameter file, found as recorded (absolute, or
+    relative to the working folder) or from the repository's root (the committed database's
+    relative path, read from another folder); None without a manifest."""
+    import dataclasses
+    import json
+    from pathlib import Path
+
+    from criteria import database
+    from jaxdem import params as jparams
+
+    table = tmp_path / "db" / "database.csv"
+    table.parent.mkdir()
+    table.write_text("sigma1_MPa,sigma2_MPa,sigma3_MPa\n1,0,0\n")
+    assert database.table_info(table).joint_friction() is None
+    toml = tmp_path / "mine.toml"
+    toml.write_text(jparams.dump_toml(dataclasses.replace(jparams.MicroParams(), joint_friction=0.3)))
+    (table.parent / "manifest.json").write_text(json.dumps({"params": str(toml)}))
+    assert database.table_info(table).joint_friction() == 0.3
+    monkeypatch.chdir(tmp_path)
+    (table.parent / "manifest.json").write_text(json.dumps({"params": "mine.toml"}))
+    assert database.table_info(table).joint_friction() == 0.3
+    root = Path(__file__).resolve().parents[1]
+    shipped = jparams.load_toml(root / "jaxdem" / "data" / "params" / "database-4000.toml").joint_friction
+    (table.parent / "manifest.json").write_text(json.dumps({"params": "jaxdem/data/params/database-4000.toml"}))
+    assert database.table_info(table).joint_friction() == shipped

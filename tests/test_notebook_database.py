@@ -25,3 +25,16 @@ def test_database_notebook_runs(tmp_path, monkeypatch):
     assert ("leave-one-joint-system-out" in outputs) == (systems > 1)
     assert ("cross-validation needs 2 or more joint systems" in outputs) == (systems < 2)
     assert (tmp_path / "database_figures" / "database_predicted_vs_simulated.png").stat().st_size > 0
+    # The slip groups: as benchmarks/joint_slip.py counts them on the same table.
+    import sys
+
+    import numpy as np
+    from criteria import data as cdata
+
+    sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+    import joint_slip
+
+    _, group = joint_slip.classify(database.jointed(cdata.load(table)), 0.5)
+    for g, name in enumerate(joint_slip.GROUPS):
+        n = int(np.sum(group == g))
+        assert (f"{name:10s} {n:3d} rows" in outputs) == (n > 0), name
