@@ -100,7 +100,7 @@ def test_bad_input_names_the_value():
         sliding.system_slip_sigma1("30-45", 1.0, 0.0, MU)
 
 
-def test_the_database_check_puts_each_row_in_its_group(tmp_path):
+def test_the_database_check_puts_each_row_in_its_group(tmp_path, monkeypatch):
     """benchmarks/joint_slip.py on a hand-made table whose groups follow from tan(dip) and
     tau / sigma_n by hand: 030/45 and 030/15 uniaxially (tan 45 = 1 > 0.5: free slide; tan 15 =
     0.27: no slip), 075/45 biaxial at sigma_3 = 0 (tau / sigma_n = 0.94: free slide), 030/45
@@ -130,13 +130,28 @@ def test_the_database_check_puts_each_row_in_its_group(tmp_path):
     path = tmp_path / "hand.csv"
     cdata.save(d, path)
     out = tmp_path / "slip.json"
-    assert joint_slip.main([str(path), "--json", str(out), "--figure", str(tmp_path / "slip.png"), "--fit", "eq14"]) == 0
+    # --fit hands database.fit_all every row, then the rows without the free slides (fit_all's
+    # own fits are tested in test_database_fits.py; a stand-in here spares the compilation).
+    from criteria import database
+
+    seen = []
+
+    class Fit:
+        def __init__(self, rows):
+            self.rows = rows
+
+        def to_json(self):
+            return {"n": self.rows.n, "systems": list(self.rows.system)}
+
+        def line(self):
+            return f"{self.rows.n} rows"
+    monkeypatch.setattr(database, "fit_all", lambda rows, names: seen.append(names) or {n: Fit(rows) for n in names})
+    assert joint_slip.main([str(path), "--json", str(out), "--figure", str(tmp_path / "slip.png"),
+                            "--fit", "eq13,eq14"]) == 0
     j = json.loads(out.read_text())
     assert j["mu"] == 0.5 and [j["groups"][g]["n"] for g in joint_slip.GROUPS] == [2, 1, 2]
-    # --fit: Eq. 14 on the 5 rows, and on the 3 without the free slides: too few for its 2 coefficients.
-    assert j["fits"]["all"]["eq14"]["n"] == 5 and j["fits"]["all"]["eq14"]["r2"] is not None
-    assert j["fits"]["without free slides"]["eq14"]["n"] == 3
-    assert "too few" in j["fits"]["without free slides"]["eq14"]["reason"]
+    assert seen == [("eq13", "eq14")] * 2 and j["fits"]["all"]["eq14"]["n"] == 5
+    assert j["fits"]["without free slides"]["eq13"]["systems"] == ["030/15", "030/45", "030/45"]
     assert (tmp_path / "slip.png").stat().st_size > 0
 
 

@@ -365,13 +365,22 @@ def _bisect_biaxial(i, s3, sigma_I):
     return 0.5 * (lo + hi)
 
 
-def test_a_biaxial_solve_where_no_intact_pair_brackets_goes_through_modified_lade():
+def test_a_biaxial_solve_where_no_intact_pair_brackets_goes_through_modified_lade(monkeypatch):
     """Where no two intact tests bracket the strength being solved for (a sigma_3 without intact
     tests; an intact test missing from a line), sigma_I comes from Modified Lade fitted to the
     intact rows (the table's rule), and the solve finds that piecewise sigma_I's root: against
     bisection on the exact Lade strengths inside the gap and np.interp on the line outside it.
     With too few intact tests for Lade the row has no sigma_I: NaN, and crossval falls back to
-    the row's measured sigma_2 for it."""
+    the row's measured sigma_2 for it. (The rule's Lade is the exact one here: fitting it to
+    these noise-free rows recovers it to 1e-15, tests/test_campaign.py fits it; that fit's
+    compilation is not this test's point.)"""
+    from jaxdem.campaign import table as ctable
+
+    def exact_lade(rows):  # the table's _lade (MPa), without its fit
+        if len(rows) < ctable.lade_min_tests():
+            return None
+        return lambda s2, s3: float(_lade(s2 * 1e6, s3 * 1e6)) / 1e6
+    monkeypatch.setattr(ctable, "_lade", exact_lade)
     d = _biaxial_table()
     c = rockmass.CRITERIA["eq13"]
     bi = np.asarray(database.jointed(d).sigma1) == np.asarray(database.jointed(d).sigma2)
