@@ -22,8 +22,8 @@ def test_database_notebook_runs(tmp_path, monkeypatch):
     systems = len(database.table_info(table).systems)
     assert database.table_info(table).line() in outputs
     assert ("PARTIAL" in outputs) == demo.is_partial(table)
-    assert ("leave-one-joint-system-out" in outputs) == (systems > 1)
-    assert ("cross-validation needs 2 or more joint systems" in outputs) == (systems < 2)
+    assert "cross-validation: not run in the small run" in outputs  # tests/test_database_fits.py tests it
+    assert "leave-one-joint-system-out" not in outputs
     assert (tmp_path / "database_figures" / "database_predicted_vs_simulated.png").stat().st_size > 0
     # The slip groups: as benchmarks/joint_slip.py counts them on the same table.
     import sys
